@@ -1,0 +1,33 @@
+# Two commands do everything (see README): `make repro` and `make test`.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+export PATH := $(abspath $(BIN)):$(PATH)
+
+.PHONY: setup repro test test-all params sweep clean-venv
+
+$(BIN)/.installed: requirements.txt
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -r requirements.txt
+	touch $@
+
+setup: $(BIN)/.installed  ## create .venv with the pinned dependencies
+
+repro: setup  ## run the whole ablation on the embedded synthetic sequence
+	dvc repro
+
+test: setup  ## the test suite CI runs (slow tests excluded)
+	$(BIN)/python -m pytest -q
+
+test-all: setup  ## include tests marked slow
+	$(BIN)/python -m pytest -q -m "slow or not slow"
+
+params: setup  ## rewrite params.yaml from conf/ (what `dvc exp run` does) after editing conf/
+	$(BIN)/python -m drivesfm.config
+
+sweep: setup  ## markdown table + ATE-vs-K plot of the experiments in the workspace
+	$(BIN)/python -m drivesfm.sweep
+
+clean-venv:
+	rm -rf $(VENV)

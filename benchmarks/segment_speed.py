@@ -1,0 +1,116 @@
+"""Segmentation time per frame of the ONNX backend at KITTI size (1226x370).
+
+Usage (from the repository root):
+
+    .venv/bin/python benchmarks/segment_speed.py [--config conf/segment/espnetv2.yaml]
+        [--frames 10] [--threads 2] [--no-fuse-argmax]
+
+Uses the real KITTI frames in ../shared/data/kitti_odometry/sequences/06/image_0 when
+present, else a random 1226x370 image. Target: at most 0.3 s/frame on 2 CPU threads.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from drivesfm.io import read_image  # noqa: E402
+from drivesfm.segmentation import classes  # noqa: E402
+from drivesfm.segmentation.onnx_model import OnnxSegmenter, resize_nearest  # noqa: E402
+
+FRAMES = REPO / ".." / "shared" / "data" / "kitti_odometry" / "sequences" / "06" / "image_0"
+TARGET_S = 0.3
+
+
+def cpu_model() -> str:
+    """CPU model name from /proc/cpuinfo (platform.processor() is empty on many Linux systems)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "?"
+
+
+def load_frames(n: int) -> tuple[list[np.ndarray], str]:
+    files = sorted(FRAMES.glob("*.png")) if FRAMES.is_dir() else []
+    if files:
+        files = [files[i % len(files)] for i in range(n + 1)]
+        return [read_image(f, grayscale=True) for f in files], f"KITTI 06 image_0 ({FRAMES.resolve()})"
+    rng = np.random.default_rng(0)
+    return [rng.integers(0, 256, (370, 1226), dtype=np.uint8) for _ in range(n + 1)], "random 1226x370"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default=str(REPO / "conf" / "segment" / "espnetv2.yaml"))
+    parser.add_argument("--frames", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--no-fuse-argmax", action="store_true")
+    args = parser.parse_args()
+
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.load(Path(args.config).resolve())
+    os.chdir(REPO)  # model paths in conf/ are relative to the repository root
+    onnx_conf = OmegaConf.to_container(cfg.onnx, resolve=True)
+    onnx_conf["threads"] = args.threads
+    if args.no_fuse_argmax:
+        onnx_conf["fuse_argmax"] = False
+
+    print(f"machine: {platform.machine()} processor: {platform.processor() or cpu_model()} "
+          f"os.cpu_count: {os.cpu_count()} sched_getaffinity: "
+          f"{len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else '?'}")
+    print(f"python {platform.python_version()} on {platform.platform()}")
+    import onnxruntime
+
+    t = time.perf_counter()
+    seg = OnnxSegmenter(onnx_conf)
+    print(f"onnxruntime {onnxruntime.__version__}, providers {seg.providers}, "
+          f"threads {args.threads}, fuse_argmax {seg.conf.fuse_argmax}")
+    print(f"model {seg.path} input {seg.input_name} {seg.model_input_hw}; "
+          f"init {time.perf_counter() - t:.2f} s")
+
+    frames, source = load_frames(args.frames)
+    print(f"frames: {source}, size {frames[0].shape[1]}x{frames[0].shape[0]}, "
+          f"1 warm-up + {args.frames} timed")
+    seg(frames[0])
+    total, pre, net, post = [], [], [], []
+    dyn = []
+    for img in frames[1:]:
+        t0 = time.perf_counter()
+        x = seg.preprocess(img)
+        t1 = time.perf_counter()
+        raw = seg.predict(x)
+        t2 = time.perf_counter()
+        ids = seg.to_train_ids(raw)
+        if ids.shape != img.shape[:2]:
+            ids = resize_nearest(ids, *img.shape[:2])
+        t3 = time.perf_counter()
+        total.append(t3 - t0)
+        pre.append(t1 - t0)
+        net.append(t2 - t1)
+        post.append(t3 - t2)
+        dyn.append(classes.dynamic_mask(ids, cfg.classes, 0).mean())
+    mean, median = statistics.mean(total), statistics.median(total)
+    print(f"per frame: mean {mean:.3f} s, median {median:.3f} s, min {min(total):.3f} s, "
+          f"max {max(total):.3f} s")
+    print(f"  preprocess {statistics.median(pre) * 1e3:.1f} ms, network {statistics.median(net) * 1e3:.1f} ms, "
+          f"labels+resize {statistics.median(post) * 1e3:.1f} ms (medians)")
+    print(f"  dynamic pixels per frame: {100 * statistics.mean(dyn):.1f} % on average")
+    verdict = "OK" if median <= TARGET_S else "OVER"
+    print(f"target <= {TARGET_S} s/frame: {verdict} (median)")
+
+
+if __name__ == "__main__":
+    main()

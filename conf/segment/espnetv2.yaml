@@ -1,0 +1,23 @@
+# Semantic masking with ESPNetv2 (Mehta et al., CVPR 2019) trained on Cityscapes,
+# exported to ONNX at a KITTI-shaped fixed input (1216x352). See docs/segmentation.md
+# and ../shared/models/README.md. The path is relative to the repository root.
+backend: onnx            # labels | onnx
+classes: [person, rider, car, truck, bus, train, motorcycle, bicycle]
+dilation: 3
+onnx:
+  path: ../shared/models/espnetv2_s2.0_city1024x512w_1216x352.onnx
+  sha256: 3e6985cd39aaad5740da8be7820edfc60f15904358be8ca2173f5b867ecad478
+  input_name: image
+  input_size: [1216, 352]  # [W, H]; the model's fixed input
+  size_multiple: 1
+  color: rgb               # grayscale frames are replicated to 3 channels
+  scale: 0.00392156862745098  # 1/255
+  mean: [0.485, 0.456, 0.406]
+  std: [0.229, 0.224, 0.225]
+  output: logits           # (1, 20, 352, 1216)
+  output_name: logits
+  label_set: trainid
+  num_classes: 20          # trainIds 0..18 + channel 19 (void)
+  fuse_argmax: true
+  threads: 2
+  providers: cpu

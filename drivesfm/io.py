@@ -1,0 +1,142 @@
+"""Artifact I/O shared by all stages: atomic outputs, JSON, images, HDF5 helpers.
+
+Every artifact is written to a temporary sibling path and renamed into place
+only when complete, so a failing stage never leaves a half-written output that
+DVC (or a user) could mistake for a result.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator
+
+import cv2
+import numpy as np
+
+
+class InputError(RuntimeError):
+    """Bad or missing input data; the message names the file and the problem."""
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path, is_dir: bool = False) -> Iterator[Path]:
+    """Yield a temporary path that replaces ``path`` only if the block succeeds.
+
+    For directories the temporary directory is created empty; on success any old
+    ``path`` is removed and the new one renamed into place.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if is_dir:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    else:
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix,
+                                    dir=path.parent)
+        os.close(fd)
+        tmp = Path(name)
+    try:
+        yield tmp
+    except BaseException:
+        _remove(tmp)
+        raise
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+    os.replace(tmp, path)
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+
+
+def remove_output(path: str | Path) -> None:
+    """Delete a stale output so that a failed stage leaves nothing behind."""
+    _remove(Path(path))
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return _finite_or_none(float(obj))
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def _sanitize(obj: Any) -> Any:
+    """Replace NaN/inf by None: strict JSON has no NaN and DVC metrics must parse."""
+    if isinstance(obj, float):
+        return _finite_or_none(obj)
+    if isinstance(obj, dict):
+        return {k: _sanitize(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_sanitize(v) for v in obj]
+    return obj
+
+
+def write_json(path: str | Path, data: Any) -> None:
+    """Write JSON atomically (NaN becomes null)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(_sanitize(data), indent=2, default=_json_default,
+                                  allow_nan=False) + "\n")
+
+
+def read_json(path: str | Path) -> Any:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: file not found")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise InputError(f"{path}: not valid JSON ({err})") from None
+
+
+def read_image(path: str | Path, grayscale: bool = True) -> np.ndarray:
+    """Read an 8-bit image (grayscale, or RGB order); InputError names the file on failure."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: image file not found")
+    flag = cv2.IMREAD_GRAYSCALE if grayscale else cv2.IMREAD_COLOR
+    img = cv2.imread(str(path), flag)
+    if img is None:
+        raise InputError(f"{path}: cannot decode image (corrupt or unsupported format)")
+    if not grayscale:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return img
+
+
+def read_label_image(path: str | Path) -> np.ndarray:
+    """Read a single-channel 8-bit label PNG unchanged."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: label file not found")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"{path}: cannot decode label image")
+    if img.ndim != 2:
+        raise InputError(f"{path}: label image must have one channel, found shape {img.shape}")
+    return img
+
+
+def write_png(path: str | Path, img: np.ndarray) -> None:
+    """Write a PNG (RGB arrays are given in RGB order). Not atomic: use inside an atomic dir."""
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    if not cv2.imwrite(str(path), img):
+        raise OSError(f"{path}: could not write PNG")

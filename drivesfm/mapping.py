@@ -1,0 +1,139 @@
+"""Incremental mapping with pycolmap from our features and verified matches.
+
+A COLMAP database is built in a scratch folder from ``features.h5`` and
+``matches.h5`` (one shared PINHOLE camera with the known intrinsics, held fixed),
+then ``pycolmap.incremental_mapping`` runs with initialisation settings that work
+for forward motion. The largest model is kept and written as a COLMAP binary model.
+"""
+from __future__ import annotations
+
+import logging
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .config import merge
+from .sequence import Camera
+
+log = logging.getLogger(__name__)
+
+default_conf = {
+    # COLMAP's defaults (0.95, 16 deg) find no initial pair on forward-moving
+    # driving footage: the baseline between frames is along the viewing direction.
+    "init_max_forward_motion": 1.0,
+    "init_min_tri_angle": 4.0,
+    "init_min_num_inliers": 100,
+    "init_num_trials": 200,
+    "abs_pose_min_num_inliers": 30,
+    "abs_pose_max_error": 12.0,
+    "filter_max_reproj_error": 4.0,
+    "min_num_matches": 15,
+    "min_model_size": 3,
+    "multiple_models": True,
+    "max_num_models": 50,
+    "ba_local_num_images": 6,
+    "ba_global_max_num_iterations": 50,
+    "ba_local_max_num_iterations": 25,
+    "refine_intrinsics": False,
+    "num_threads": 2,
+}
+
+
+def build_database(db_path: Path, image_dir: Path, names: list[str], camera: Camera,
+                   features: dict[str, dict], matches: dict[tuple[str, str], dict]) -> dict[str, int]:
+    """Create a COLMAP database; returns image name -> image id."""
+    import pycolmap
+
+    pycolmap.Database.open(db_path).close()  # creates the schema
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "PINHOLE"
+    reader.camera_params = ",".join(f"{p:.10g}" for p in (camera.fx, camera.fy, camera.cx, camera.cy))
+    pycolmap.import_images(db_path, image_dir, pycolmap.CameraMode.SINGLE, names, reader)
+    with pycolmap.Database.open(db_path) as db:
+        ids = {img.name: img.image_id for img in db.read_all_images()}
+        for cam in db.read_all_cameras():
+            cam.has_prior_focal_length = True
+            db.update_camera(cam)
+        for name in names:
+            db.write_keypoints(ids[name], features[name]["keypoints"].astype(np.float32))
+        for (a, b), res in matches.items():
+            m = np.ascontiguousarray(res["matches"], dtype=np.uint32).reshape(-1, 2)
+            if len(m) == 0:
+                continue
+            db.write_matches(ids[a], ids[b], m)
+            geom = pycolmap.TwoViewGeometry()
+            geom.config = pycolmap.TwoViewGeometryConfiguration.CALIBRATED
+            geom.inlier_matches = m
+            db.write_two_view_geometry(ids[a], ids[b], geom)
+    return ids
+
+
+def pipeline_options(conf, seed: int):
+    import pycolmap
+
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = int(conf.num_threads)
+    opts.random_seed = int(seed)
+    opts.min_num_matches = int(conf.min_num_matches)
+    opts.min_model_size = int(conf.min_model_size)
+    opts.multiple_models = bool(conf.multiple_models)
+    opts.max_num_models = int(conf.max_num_models)
+    opts.init_num_trials = int(conf.init_num_trials)
+    opts.extract_colors = False
+    opts.ba_refine_focal_length = bool(conf.refine_intrinsics)
+    opts.ba_refine_principal_point = bool(conf.refine_intrinsics)
+    opts.ba_refine_extra_params = False
+    opts.ba_global_max_num_iterations = int(conf.ba_global_max_num_iterations)
+    opts.ba_local_max_num_iterations = int(conf.ba_local_max_num_iterations)
+    m = opts.mapper
+    m.init_max_forward_motion = float(conf.init_max_forward_motion)
+    m.init_min_tri_angle = float(conf.init_min_tri_angle)
+    m.init_min_num_inliers = int(conf.init_min_num_inliers)
+    m.abs_pose_min_num_inliers = int(conf.abs_pose_min_num_inliers)
+    m.abs_pose_max_error = float(conf.abs_pose_max_error)
+    m.abs_pose_refine_focal_length = bool(conf.refine_intrinsics)
+    m.abs_pose_refine_extra_params = False
+    m.filter_max_reproj_error = float(conf.filter_max_reproj_error)
+    m.ba_local_num_images = int(conf.ba_local_num_images)
+    m.num_threads = int(conf.num_threads)
+    m.random_seed = int(seed)
+    opts.triangulation.random_seed = int(seed)
+    return opts
+
+
+def reconstruct(image_dir: Path, names: list[str], camera: Camera, features: dict[str, dict],
+                matches: dict[tuple[str, str], dict], conf=None, seed: int = 0):
+    """Run incremental mapping; returns (largest pycolmap.Reconstruction or None, stats dict)."""
+    import pycolmap
+
+    conf = merge(default_conf, conf, where="mapper")
+    pycolmap.set_random_seed(int(seed))
+    with tempfile.TemporaryDirectory(prefix="drivesfm-map-") as tmp:
+        tmp = Path(tmp)
+        build_database(tmp / "database.db", image_dir, names, camera, features, matches)
+        models = pycolmap.incremental_mapping(tmp / "database.db", image_dir, tmp / "models",
+                                              pipeline_options(conf, seed))
+    sizes = sorted((rec.num_reg_images() for rec in models.values()), reverse=True)
+    stats = {"num_models": len(models), "model_sizes": sizes, "num_images": len(names),
+             "num_registered": sizes[0] if sizes else 0}
+    if not models:
+        log.warning("mapping produced no model")
+        return None, stats
+    best = max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()))
+    stats["num_points3D"] = best.num_points3D()
+    stats["mean_reprojection_error_px"] = best.compute_mean_reprojection_error()
+    stats["mean_track_length"] = best.compute_mean_track_length()
+    return best, stats
+
+
+def camera_poses(rec) -> dict[str, np.ndarray]:
+    """Registered image name -> 4x4 camera-to-world of a reconstruction."""
+    poses = {}
+    for img in rec.images.values():
+        if not img.has_pose:
+            continue
+        T = np.eye(4)
+        T[:3, :4] = img.cam_from_world().inverse().matrix()
+        poses[img.name] = T
+    return poses

@@ -1,0 +1,159 @@
+"""Descriptor matching of listed pairs and two-view geometric verification (pycolmap).
+
+``matches.h5`` has one group ``<name0>/<name1>`` per pair in the pair list with
+
+- ``matches`` (M, 2) int32: verified (inlier) keypoint indices into name0, name1;
+- ``scores``  (M,) float32: cosine similarity of the matched descriptors, a
+  match confidence in [0, 1] used as weight by keypoint refinement;
+
+and attributes ``num_putative`` (matches before verification) and
+``config`` (COLMAP's two-view configuration, e.g. CALIBRATED, DEGENERATE).
+Pairs that fail verification are stored with zero matches, so the file lists
+exactly the pairs that were asked for.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from .config import merge
+from .io import InputError, atomic_path
+from .sequence import Camera
+
+default_conf = {
+    "max_ratio": 0.8,
+    "max_distance": 0.7,
+    "cross_check": True,
+    "verification": {
+        "min_num_inliers": 15,
+        "max_error": 4.0,  # RANSAC threshold, pixels
+        "confidence": 0.999,
+        "min_num_trials": 100,
+        "max_num_trials": 10000,
+        "min_inlier_ratio": 0.25,
+    },
+}
+
+
+def _pycolmap_camera(camera: Camera):
+    import pycolmap
+
+    return pycolmap.Camera(model="PINHOLE", width=camera.width, height=camera.height,
+                           params=[camera.fx, camera.fy, camera.cx, camera.cy])
+
+
+def unit_descriptors(desc: np.ndarray) -> np.ndarray:
+    """uint8 SIFT descriptors as float32 unit vectors (dot product = cosine similarity)."""
+    unit = desc.astype(np.float32)
+    unit /= np.maximum(np.linalg.norm(unit, axis=1, keepdims=True), 1e-6)
+    return unit
+
+
+def mutual_nearest_neighbours(u0: np.ndarray, u1: np.ndarray, max_ratio: float = 0.8,
+                              max_distance: float = 0.7, cross_check: bool = True) -> np.ndarray:
+    """COLMAP's SIFT matching rule on unit descriptors, vectorised.
+
+    A match (i, j) needs j to be i's nearest neighbour with distance below
+    ``max_distance`` and below ``max_ratio`` times the second-nearest distance
+    (Lowe's ratio test), and, with ``cross_check``, i to be j's nearest neighbour.
+    (pycolmap's CPU matcher applies the same rule but is several times slower here.)
+    """
+    if len(u0) < 2 or len(u1) < 2:
+        return np.zeros((0, 2), np.int64)
+    sim = u0 @ u1.T
+    rows = np.arange(len(u0))
+    best = np.argmax(sim, axis=1)
+    s1 = sim[rows, best]
+    sim[rows, best] = -np.inf
+    s2 = sim.max(axis=1)
+    sim[rows, best] = s1
+    d1 = np.sqrt(np.maximum(2.0 - 2.0 * s1, 0.0))
+    d2 = np.sqrt(np.maximum(2.0 - 2.0 * s2, 0.0))
+    ok = (d1 < max_distance) & (d1 < max_ratio * d2)
+    if cross_check:
+        ok &= np.argmax(sim, axis=0)[best] == rows
+    idx = np.nonzero(ok)[0]
+    return np.stack([idx, best[idx]], axis=1)
+
+
+class PairMatcher:
+    """Mutual nearest-neighbour SIFT matching with ratio test, then calibrated RANSAC (pycolmap)."""
+
+    def __init__(self, conf, camera: Camera, seed: int = 0):
+        import pycolmap
+
+        self.conf = merge(default_conf, conf, where="matching")
+        v = self.conf.verification
+        topts = pycolmap.TwoViewGeometryOptions()
+        topts.min_num_inliers = int(v.min_num_inliers)
+        topts.ransac.max_error = float(v.max_error)
+        topts.ransac.confidence = float(v.confidence)
+        topts.ransac.min_num_trials = int(v.min_num_trials)
+        topts.ransac.max_num_trials = int(v.max_num_trials)
+        topts.ransac.min_inlier_ratio = float(v.min_inlier_ratio)
+        topts.ransac.random_seed = int(seed)
+        self._two_view_opts = topts
+        self._camera = _pycolmap_camera(camera)
+        self._cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _prepare(self, name: str, feats: dict) -> tuple[np.ndarray, np.ndarray]:
+        if name not in self._cache:
+            self._cache[name] = (feats["keypoints"].astype(np.float64),
+                                 unit_descriptors(feats["descriptors"]))
+        return self._cache[name]
+
+    def forget(self, name: str) -> None:
+        """Drop an image's cached matcher inputs (bounded memory on long sequences)."""
+        self._cache.pop(name, None)
+
+    def match(self, name0: str, feats0: dict, name1: str, feats1: dict) -> dict:
+        import pycolmap
+
+        xy0, u0 = self._prepare(name0, feats0)
+        xy1, u1 = self._prepare(name1, feats1)
+        c = self.conf
+        putative = mutual_nearest_neighbours(u0, u1, c.max_ratio, c.max_distance, c.cross_check)
+        empty = {"matches": np.zeros((0, 2), np.int32), "scores": np.zeros(0, np.float32),
+                 "num_putative": int(len(putative))}
+        if len(putative) < self._two_view_opts.min_num_inliers:
+            return {**empty, "config": "UNDEFINED"}
+        geom = pycolmap.estimate_calibrated_two_view_geometry(
+            self._camera, xy0, self._camera, xy1, putative.astype(np.uint32), self._two_view_opts)
+        inliers = np.asarray(geom.inlier_matches, dtype=np.int64).reshape(-1, 2)
+        config = pycolmap.TwoViewGeometryConfiguration(geom.config).name
+        if len(inliers) < self._two_view_opts.min_num_inliers:
+            return {**empty, "config": config}
+        scores = np.einsum("ij,ij->i", u0[inliers[:, 0]], u1[inliers[:, 1]]).clip(0, 1)
+        return {"matches": inliers.astype(np.int32), "scores": scores.astype(np.float32),
+                "config": config, "num_putative": int(len(putative))}
+
+
+def write_matches(path: str | Path, results: dict[tuple[str, str], dict], attrs: dict | None = None) -> None:
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            for key, value in (attrs or {}).items():
+                f.attrs[key] = value
+            for (a, b), res in results.items():
+                g = f.require_group(a).create_group(b)
+                g.create_dataset("matches", data=res["matches"])
+                g.create_dataset("scores", data=res["scores"])
+                g.attrs["num_putative"] = res["num_putative"]
+                g.attrs["config"] = res["config"]
+
+
+def read_matches(path: str | Path) -> dict[tuple[str, str], dict]:
+    """All pairs of a matches file: {(name0, name1): {matches, scores, num_putative, config}}."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: matches file not found")
+    out = {}
+    with h5py.File(path, "r") as f:
+        for a in f:
+            for b in f[a]:
+                g = f[a][b]
+                out[(a, b)] = {"matches": g["matches"][()], "scores": g["scores"][()],
+                               "num_putative": int(g.attrs["num_putative"]),
+                               "config": str(g.attrs["config"])}
+    return out

@@ -1,0 +1,145 @@
+"""Featuremetric refinement (after Pixel-Perfect SfM): keypoint adjustment before mapping,
+bundle adjustment after.
+
+API for the stage scripts
+=========================
+
+Configuration (``params.refine``; presets in ``conf/refine/{default,low_memory,off}.yaml``)::
+
+    from drivesfm import refinement
+    conf = refinement.load_conf(params.refine)     # strict: unknown keys raise ConfigError
+
+Before mapping (keypoint adjustment; coordinates in the COLMAP convention, pixel
+(0, 0) has its centre at (0.5, 0.5))::
+
+    keypoints, ka_stats = refinement.refine_keypoints(
+        images,      # name -> uint8 (H, W) array, or a path (read lazily), or a callable name -> array
+        keypoints,   # name -> (N, 2) float32
+        matches,     # (name0, name1) -> (M, 2) int keypoint indices (verified)
+        scores,      # (name0, name1) -> (M,) float32 in [0, 1], or None
+        conf)
+    # -> keypoints: name -> (N, 2) float32, same shapes and order; ka_stats: dict (JSON-ready)
+
+After mapping (bundle adjustment, in place on a pycolmap.Reconstruction whose 2D
+points are the keypoints the mapper was given)::
+
+    ba_stats = refinement.refine_reconstruction(rec, images, conf)
+    # rec: poses and 3D points updated (intrinsics only with BA.refine_intrinsics)
+    # ba_stats["reprojection_error_before_px"], ["reprojection_error_after_px"], ...
+
+Both return ``{"applied": False, ...}`` and change nothing when ``enabled`` (or
+``KA.apply`` / ``BA.apply``) is false. Both take ``features=`` to reuse
+:class:`~drivesfm.refinement.dense.FeaturePatches` (e.g. those returned in
+``refine_keypoints(..., return_features=True)`` or read with
+``FeaturePatches.load``); otherwise they extract what they need (patches only
+around the keypoints that are matched, resp. observe a 3D point).
+
+Lower level: :mod:`.dense` (``DenseExtractor``, ``extract_features``,
+``FeaturePatches.interpolate``), :mod:`.keypoint_adjustment` (``build_tracks``,
+``keypoint_adjustment``), :mod:`.bundle_adjustment` (``bundle_adjustment``,
+``reprojection_errors``), :mod:`.synthetic` (rendered test scenes).
+Results are deterministic: no random initialisation anywhere.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from ..config import merge, to_dict
+from . import bundle_adjustment as _ba
+from . import dense as _dense
+from . import keypoint_adjustment as _ka
+from .bundle_adjustment import bundle_adjustment, observation_mask, reprojection_errors
+from .dense import DenseExtractor, FeaturePatches, extract_features
+from .keypoint_adjustment import Tracks, build_tracks, keypoint_adjustment
+
+__all__ = [
+    "default_conf", "load_conf", "refine_keypoints", "refine_reconstruction",
+    "DenseExtractor", "FeaturePatches", "extract_features", "Tracks", "build_tracks",
+    "keypoint_adjustment", "bundle_adjustment", "reprojection_errors", "matched_keypoints",
+]
+
+default_conf: dict[str, Any] = {
+    "enabled": True,
+    "dense_features": _dense.default_conf,
+    "KA": _ka.default_conf,
+    "BA": _ba.default_conf,
+}
+
+
+def load_conf(conf: Mapping[str, Any] | None = None):
+    """The full refinement config: defaults merged with ``conf``, every part validated."""
+    c = merge(default_conf, conf, where="refine")
+    c.dense_features = _dense.load_conf(c.dense_features)
+    c.KA = _ka.load_conf(c.KA)
+    c.BA = _ba.load_conf(c.BA)
+    return c
+
+
+def matched_keypoints(matches: Mapping[tuple[str, str], np.ndarray]) -> dict[str, np.ndarray]:
+    """name -> sorted unique indices of keypoints that appear in at least one match."""
+    per: dict[str, list[np.ndarray]] = {}
+    for (a, b), m in matches.items():
+        m = np.asarray(m).reshape(-1, 2)
+        per.setdefault(a, []).append(m[:, 0])
+        per.setdefault(b, []).append(m[:, 1])
+    return {n: np.unique(np.concatenate(v).astype(np.int64)) for n, v in per.items()}
+
+
+def refine_keypoints(images: Mapping[str, Any] | Callable[[str], np.ndarray],
+                     keypoints: Mapping[str, np.ndarray],
+                     matches: Mapping[tuple[str, str], np.ndarray],
+                     scores: Mapping[tuple[str, str], np.ndarray] | None = None,
+                     conf: Mapping[str, Any] | None = None,
+                     features: FeaturePatches | None = None,
+                     return_features: bool = False):
+    """Keypoint adjustment: ``(keypoints, stats)`` (``+ (features,)`` if ``return_features``)."""
+    c = load_conf(conf)
+    out = {n: np.array(k, np.float32, copy=True).reshape(-1, 2) for n, k in keypoints.items()}
+    if not (c.enabled and c.KA.apply):
+        res = (out, {"applied": False})
+        return res + (features,) if return_features else res
+    t0 = time.perf_counter()
+    stats: dict[str, Any] = {"applied": True}
+    if features is None:
+        t = time.perf_counter()
+        features = extract_features(images, keypoints, c.dense_features,
+                                    keep=matched_keypoints(matches))
+        stats["dense_time_s"] = time.perf_counter() - t
+    stats["features_mb"] = features.nbytes / 2**20
+    stats["num_patches"] = len(features)
+    out, ka_stats = keypoint_adjustment(keypoints, matches, features, c.KA, scores=scores)
+    stats.update(ka_stats)
+    stats["total_time_s"] = time.perf_counter() - t0
+    stats["conf"] = to_dict(c)
+    return (out, stats, features) if return_features else (out, stats)
+
+
+def refine_reconstruction(rec, images: Mapping[str, Any] | Callable[[str], np.ndarray] | None,
+                          conf: Mapping[str, Any] | None = None,
+                          features: FeaturePatches | None = None) -> dict:
+    """Featuremetric bundle adjustment of ``rec`` in place; returns statistics.
+
+    ``images`` is needed unless ``features`` holds patches for every 2D point of
+    ``rec`` that observes a 3D point (keyed by image name and 2D point index).
+    """
+    c = load_conf(conf)
+    if not (c.enabled and c.BA.apply):
+        return {"applied": False}
+    t0 = time.perf_counter()
+    stats: dict[str, Any] = {"applied": True}
+    if features is None:
+        if images is None:
+            raise ValueError("refine_reconstruction: give images or features")
+        t = time.perf_counter()
+        keep = observation_mask(rec)
+        kps = _ba.observation_keypoints(rec)
+        features = extract_features(images, kps, c.dense_features, keep=keep)
+        stats["dense_time_s"] = time.perf_counter() - t
+    stats["features_mb"] = features.nbytes / 2**20
+    stats.update(bundle_adjustment(rec, features, c.BA))
+    stats["total_time_s"] = time.perf_counter() - t0
+    stats["conf"] = to_dict(c)
+    return stats

@@ -1,0 +1,463 @@
+"""Featuremetric bundle adjustment (BA) of a pycolmap reconstruction, after mapping.
+
+Strategy ``feature_reference`` (as Pixel-Perfect SfM): every track gets one
+reference feature, the robust mean of the dense features at its 2D observations
+(iteratively reweighted with the reference loss, Cauchy by default). Then 3D
+points and camera poses (intrinsics too, if asked) minimise
+
+    sum_obs rho(|f_obs(pi(K, R_i (X_j - c_i))) - ref_j|^2)
+
+with ``f_obs`` the interpolated feature patch of the observation's keypoint.
+
+Solver: Levenberg-Marquardt with analytic Jacobians, all residuals at once, and the
+Schur complement on the points (3x3 blocks), leaving a small dense system in the
+camera parameters. Poses are parametrised by a left rotation increment and the
+camera centre. Gauge: the first registered image (by name) is fixed, and of the
+second one the centre coordinate along which it is farthest from the first
+(fixes the scale). Only undistorted pinhole cameras (PINHOLE, SIMPLE_PINHOLE).
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+from scipy.spatial.transform import Rotation
+
+from ..config import ConfigError, merge
+from ..io import InputError
+from .dense import FeaturePatches
+from .losses import check_loss, make_loss
+
+log = logging.getLogger(__name__)
+
+default_conf: dict[str, Any] = {
+    "apply": True,
+    "strategy": "feature_reference",
+    "loss": {"name": "cauchy", "params": [0.25]},
+    "max_iterations": 100,
+    "function_tolerance": 1.0e-6,     # Ceres semantics: |dcost| / cost
+    "parameter_tolerance": 1.0e-8,    # Ceres semantics: |dx| <= tol * (|x| + tol)
+    "refine_extrinsics": True,
+    "refine_intrinsics": False,       # fx, fy, cx, cy (f, cx, cy for SIMPLE_PINHOLE)
+    "min_track_length": 2,            # observations with a feature patch
+    "references": {
+        "loss": {"name": "cauchy", "params": [0.25]},
+        "iters": 100,
+    },
+}
+
+
+def load_conf(conf: Mapping[str, Any] | None = None) -> Any:
+    c = merge(default_conf, conf, where="refine.BA")
+    if c.strategy != "feature_reference":
+        raise ConfigError(f"refine.BA.strategy: {c.strategy!r} is not supported "
+                          "(only 'feature_reference')")
+    if int(c.min_track_length) < 2:
+        raise ConfigError("refine.BA.min_track_length: must be at least 2")
+    check_loss(c.loss, "refine.BA.loss")
+    check_loss(c.references.loss, "refine.BA.references.loss")
+    return c
+
+
+# --------------------------------------------------------------------------------------
+# Reconstruction <-> arrays
+# --------------------------------------------------------------------------------------
+
+@dataclass
+class _Problem:
+    image_ids: list[int]
+    names: list[str]
+    cam_of_image: np.ndarray      # (I,) index into camera_ids
+    camera_ids: list[int]
+    cam_model: list[str]
+    intr: np.ndarray              # (Q, 4) fx, fy, cx, cy
+    R: np.ndarray                 # (I, 3, 3) cam_from_world rotation
+    c: np.ndarray                 # (I, 3) camera centres
+    point_ids: np.ndarray         # (P,)
+    X: np.ndarray                 # (P, 3)
+    obs_img: np.ndarray           # (M,) image index
+    obs_pt: np.ndarray            # (M,) point index
+    obs_xy: np.ndarray            # (M, 2) keypoint (COLMAP coords)
+    obs_patch: np.ndarray         # (M,) patch row (-1: none)
+
+
+_PINHOLES = ("PINHOLE", "SIMPLE_PINHOLE")
+
+
+def _gather(rec, features: FeaturePatches | None) -> _Problem:
+    image_ids = sorted(rec.reg_image_ids(), key=lambda i: rec.images[i].name)
+    frames = {}
+    for i in image_ids:
+        frames.setdefault(rec.images[i].frame_id, []).append(i)
+    if any(len(v) > 1 for v in frames.values()):
+        raise InputError("featuremetric BA: rigs with several cameras per frame are not supported")
+    names = [rec.images[i].name for i in image_ids]
+    camera_ids = sorted({rec.images[i].camera_id for i in image_ids})
+    cam_index = {c: k for k, c in enumerate(camera_ids)}
+    intr, models = [], []
+    for cid in camera_ids:
+        cam = rec.cameras[cid]
+        model = cam.model.name
+        if model not in _PINHOLES:
+            raise InputError(f"featuremetric BA: camera {cid} has model {model}; only "
+                             f"{_PINHOLES} (undistorted images) are supported")
+        p = np.asarray(cam.params, np.float64)
+        intr.append(p if model == "PINHOLE" else np.array([p[0], p[0], p[1], p[2]]))
+        models.append(model)
+    R = np.empty((len(image_ids), 3, 3))
+    c = np.empty((len(image_ids), 3))
+    img_index = {}
+    for k, i in enumerate(image_ids):
+        pose = rec.images[i].cam_from_world()
+        R[k] = pose.rotation.matrix()
+        c[k] = -R[k].T @ np.asarray(pose.translation)
+        img_index[i] = k
+    xy_per_image = {}
+    for k, i in enumerate(image_ids):
+        pts = rec.images[i].points2D
+        xy_per_image[i] = np.array([p.xy for p in pts], np.float64).reshape(-1, 2)
+    point_ids = np.array(sorted(rec.points3D), np.int64)
+    X = np.empty((len(point_ids), 3))
+    oi, op, ok = [], [], []
+    for j, pid in enumerate(point_ids):
+        p3 = rec.points3D[int(pid)]
+        X[j] = p3.xyz
+        for el in p3.track.elements:
+            if el.image_id in img_index:
+                oi.append(img_index[el.image_id])
+                op.append(j)
+                ok.append(el.point2D_idx)
+    obs_img, obs_pt, obs_kp = (np.array(v, np.int64) for v in (oi, op, ok))
+    obs_xy = np.zeros((len(obs_img), 2))
+    obs_patch = np.full(len(obs_img), -1, np.int64)
+    for k, i in enumerate(image_ids):
+        sel = np.flatnonzero(obs_img == k)
+        obs_xy[sel] = xy_per_image[i][obs_kp[sel]]
+        if features is not None:
+            obs_patch[sel] = features.ids(names[k], obs_kp[sel])
+    return _Problem(image_ids, names, np.array([cam_index[rec.images[i].camera_id]
+                                                for i in image_ids], np.int64),
+                    camera_ids, models, np.array(intr).reshape(-1, 4), R, c, point_ids, X,
+                    obs_img, obs_pt, obs_xy, obs_patch)
+
+
+def observation_keypoints(rec) -> dict[str, np.ndarray]:
+    """name -> (N, 2) all 2D points of each registered image (COLMAP coords)."""
+    return {rec.images[i].name: np.array([p.xy for p in rec.images[i].points2D],
+                                         np.float64).reshape(-1, 2)
+            for i in rec.reg_image_ids()}
+
+
+def observation_mask(rec) -> dict[str, np.ndarray]:
+    """name -> indices of the 2D points that observe a 3D point."""
+    out = {}
+    for i in rec.reg_image_ids():
+        im = rec.images[i]
+        out[im.name] = np.array([k for k, p in enumerate(im.points2D) if p.has_point3D()],
+                                np.int64)
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# Geometry
+# --------------------------------------------------------------------------------------
+
+def _project(R, c, intr, X, obs_img, obs_pt, cam_of_image):
+    Xc = np.einsum("mij,mj->mi", R[obs_img], X[obs_pt] - c[obs_img])
+    z = Xc[:, 2]
+    ok = z > 1e-9
+    zs = np.where(ok, z, 1.0)
+    k = intr[cam_of_image[obs_img]]
+    uv = np.stack([k[:, 0] * Xc[:, 0] / zs + k[:, 2], k[:, 1] * Xc[:, 1] / zs + k[:, 3]], 1)
+    return uv, Xc, ok
+
+
+def reprojection_errors(rec) -> np.ndarray:
+    """Per observation |projection - keypoint| (px) of a pinhole reconstruction."""
+    pb = _gather(rec, None)
+    uv, _, ok = _project(pb.R, pb.c, pb.intr, pb.X, pb.obs_img, pb.obs_pt, pb.cam_of_image)
+    e = np.linalg.norm(uv - pb.obs_xy, axis=1)
+    e[~ok] = np.inf
+    return e
+
+
+def _skew(v):
+    z = np.zeros(len(v))
+    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1),
+                     np.stack([v[:, 2], z, -v[:, 0]], 1),
+                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
+
+
+# --------------------------------------------------------------------------------------
+# References
+# --------------------------------------------------------------------------------------
+
+def robust_mean(f: np.ndarray, group: np.ndarray, num_groups: int, loss_conf, iters: int = 100,
+                tol: float = 1e-6) -> np.ndarray:
+    """Per group, the mean of ``f`` rows iteratively reweighted with ``rho'(|f - mean|^2)``."""
+    loss = make_loss(loss_conf)
+    f = f.astype(np.float64)
+    c = f.shape[1]
+
+    def wmean(w):
+        num = np.stack([np.bincount(group, weights=w * f[:, k], minlength=num_groups)
+                        for k in range(c)], 1)
+        den = np.bincount(group, weights=w, minlength=num_groups)
+        return num / np.maximum(den, 1e-300)[:, None]
+
+    ref = wmean(np.ones(len(f)))
+    for _ in range(int(iters)):
+        r = f - ref[group]
+        _, w = loss(np.einsum("mc,mc->m", r, r))
+        new = wmean(w)
+        delta = np.abs(new - ref).max() if len(new) else 0.0
+        ref = new
+        if delta < tol:
+            break
+    return ref
+
+
+# --------------------------------------------------------------------------------------
+# Bundle adjustment
+# --------------------------------------------------------------------------------------
+
+def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | None = None) -> dict:
+    """Featuremetric BA of ``rec`` in place; returns statistics.
+
+    ``features`` must hold patches for the 2D points that observe 3D points (see
+    :func:`drivesfm.refinement.refine_reconstruction`, which extracts them). Poses and
+    points (and intrinsics if ``refine_intrinsics``) are written back into ``rec``.
+    """
+    c = load_conf(conf)
+    t0 = time.perf_counter()
+    pb = _gather(rec, features)
+    loss = make_loss(c.loss)
+
+    uv0, _, ok0 = _project(pb.R, pb.c, pb.intr, pb.X, pb.obs_img, pb.obs_pt, pb.cam_of_image)
+    err0 = np.linalg.norm(uv0 - pb.obs_xy, axis=1)[ok0]
+    stats = {"num_images": len(pb.image_ids), "num_points": int(len(pb.point_ids)),
+             "num_observations": int(len(pb.obs_img)),
+             "reprojection_error_before_px": float(err0.mean()) if len(err0) else float("nan")}
+
+    # observations used: with a patch, on points with >= min_track_length of them
+    use = pb.obs_patch >= 0
+    cnt = np.bincount(pb.obs_pt[use], minlength=len(pb.point_ids))
+    use &= cnt[pb.obs_pt] >= int(c.min_track_length)
+    pts_used = np.flatnonzero(cnt >= int(c.min_track_length))
+    pt_map = np.full(len(pb.point_ids), -1, np.int64)
+    pt_map[pts_used] = np.arange(len(pts_used))
+    oi, op_full, patch = pb.obs_img[use], pb.obs_pt[use], pb.obs_patch[use]
+    op = pt_map[op_full]
+    n_obs, n_pts, n_img = len(oi), len(pts_used), len(pb.image_ids)
+    stats["num_observations_used"] = int(n_obs)
+    stats["num_points_used"] = int(n_pts)
+    if n_obs == 0 or n_img < 2:
+        stats.update({"reprojection_error_after_px": stats["reprojection_error_before_px"],
+                      "iterations": 0, "initial_cost": 0.0, "final_cost": 0.0,
+                      "time_s": time.perf_counter() - t0})
+        return stats
+
+    # reference features: robust mean at the keypoint observations
+    t_ref = time.perf_counter()
+    f_obs, _, _ = features.interpolate(patch, pb.obs_xy[use], grad=False)
+    ref = robust_mean(f_obs, op, n_pts, c.references.loss, int(c.references.iters))
+    stats["reference_time_s"] = time.perf_counter() - t_ref
+
+    # parameter layout of the reduced (camera) system
+    cam_of_image = pb.cam_of_image
+    n_cam = len(pb.camera_ids)
+    pose_idx = np.full((n_img, 6), -1, np.int64)
+    nr = 0
+    if c.refine_extrinsics:
+        pose_idx = np.arange(n_img * 6).reshape(n_img, 6).copy()
+        pose_idx[0] = -1
+        axis = int(np.argmax(np.abs(pb.c[1] - pb.c[0])))
+        pose_idx[1, 3 + axis] = -1
+        flat = pose_idx.ravel()
+        free = flat >= 0
+        flat[free] = np.arange(free.sum())
+        pose_idx = flat.reshape(n_img, 6)
+        nr = int(free.sum())
+    intr_idx = np.full((n_cam, 4), -1, np.int64)
+    if c.refine_intrinsics:
+        for q, model in enumerate(pb.cam_model):
+            if model == "PINHOLE":
+                intr_idx[q] = nr + np.arange(4)
+                nr += 4
+            else:  # one focal length: fx and fy share the index
+                intr_idx[q] = nr + np.array([0, 0, 1, 2])
+                nr += 3
+    obs_r_idx = np.concatenate([pose_idx[oi], intr_idx[cam_of_image[oi]]], 1)  # (M, 10)
+    dummy = nr
+    ridx = np.where(obs_r_idx >= 0, obs_r_idx, dummy)
+
+    R, cc, intr = pb.R.copy(), pb.c.copy(), pb.intr.copy()
+    X = pb.X.copy()
+    Xu = X[pts_used].copy()
+
+    def evaluate(R, cc, intr, Xu, grad=True):
+        uv, Xc, ok = _project(R, cc, intr, Xu, oi, op, cam_of_image)
+        f, df, _ = features.interpolate(patch, uv, grad=grad)
+        r = f.astype(np.float64) - ref[op]
+        s = np.einsum("mc,mc->m", r, r)
+        s = np.where(ok, s, 4.0)
+        rho, drho = loss(s)
+        return float(rho.sum()), (uv, Xc, ok, r, df, drho)
+
+    def linearise(state):
+        uv, Xc, ok, r, df, drho = state
+        w = np.where(ok, drho, 0.0)
+        J = df.astype(np.float64)
+        huv = w[:, None, None] * np.einsum("mci,mcj->mij", J, J)
+        guv = w[:, None] * np.einsum("mci,mc->mi", J, r)
+        k = intr[cam_of_image[oi]]
+        z = np.where(ok, Xc[:, 2], 1.0)
+        x, y = Xc[:, 0] / z, Xc[:, 1] / z
+        zero = np.zeros(n_obs)
+        dpi = np.stack([np.stack([k[:, 0] / z, zero, -k[:, 0] * x / z], 1),
+                        np.stack([zero, k[:, 1] / z, -k[:, 1] * y / z], 1)], 1)  # (M,2,3)
+        Ri = R[oi]
+        a_x = dpi @ Ri                                       # d uv / d X
+        a_w = -dpi @ _skew(Xc)                                # d uv / d omega
+        a_c = -a_x                                           # d uv / d centre
+        one = np.ones(n_obs)
+        a_k = np.stack([np.stack([x, zero, one, zero], 1),
+                        np.stack([zero, y, zero, one], 1)], 1)  # d uv / d (fx, fy, cx, cy)
+        a_r = np.concatenate([a_w, a_c, a_k], 2)              # (M, 2, 10)
+        return huv, guv, a_r, a_x
+
+    def normal_equations(huv, guv, a_r, a_x):
+        hr = np.einsum("mki,mkl,mlj->mij", a_r, huv, a_r)     # (M,10,10)
+        hrx = np.einsum("mki,mkl,mlj->mij", a_r, huv, a_x)    # (M,10,3)
+        hxx = np.einsum("mki,mkl,mlj->mij", a_x, huv, a_x)    # (M,3,3)
+        gr = np.einsum("mki,mk->mi", a_r, guv)
+        gx = np.einsum("mki,mk->mi", a_x, guv)
+        size = nr + 1
+        ii = (ridx[:, :, None] * size + ridx[:, None, :]).ravel()
+        S = np.bincount(ii, weights=hr.ravel(), minlength=size * size).reshape(size, size)
+        g_r = np.bincount(ridx.ravel(), weights=gr.ravel(), minlength=size)
+        V = np.stack([np.bincount(op, weights=hxx[:, a, b], minlength=n_pts)
+                      for a in range(3) for b in range(3)], 1).reshape(n_pts, 3, 3)
+        g_x = np.stack([np.bincount(op, weights=gx[:, a], minlength=n_pts) for a in range(3)], 1)
+        return S[:nr, :nr], g_r[:nr], V, g_x, hrx
+
+    def solve(S, g_r, V, g_x, hrx, lam):
+        dS = np.clip(np.diag(S), 1e-6, 1e32)
+        dV = np.clip(np.einsum("pii->pi", V), 1e-6, 1e32)
+        Vd = V + lam * dV[:, :, None] * np.eye(3)
+        Vinv = np.linalg.inv(Vd)
+        cols = (3 * op[:, None] + np.arange(3)).repeat(10, 0).reshape(n_obs, 10, 3)
+        rows = np.broadcast_to(ridx[:, :, None], (n_obs, 10, 3))
+        keep = (rows < nr).ravel()
+        shape = (nr, 3 * n_pts)
+        W = sp.csr_matrix((hrx.ravel()[keep], (rows.ravel()[keep], cols.ravel()[keep])), shape=shape)
+        Y = np.einsum("mij,mjk->mik", hrx, Vinv[op])
+        Ysp = sp.csr_matrix((Y.ravel()[keep], (rows.ravel()[keep], cols.ravel()[keep])), shape=shape)
+        if nr:
+            Sd = S + np.diag(lam * dS)
+            Sch = Sd - (Ysp @ W.T).toarray()
+            rhs = -(g_r - Ysp @ g_x.ravel())
+            try:
+                dr = scipy.linalg.solve(Sch, rhs, assume_a="sym")
+            except (np.linalg.LinAlgError, ValueError):
+                dr = np.linalg.lstsq(Sch, rhs, rcond=None)[0]
+            wt = (W.T @ dr).reshape(n_pts, 3)
+        else:
+            dr = np.zeros(0)
+            wt = np.zeros((n_pts, 3))
+        dx = np.einsum("pij,pj->pi", Vinv, -g_x - wt)
+        return dr, dx
+
+    def apply(dr, dx, R, cc, intr, Xu):
+        R2, c2, k2 = R.copy(), cc.copy(), intr.copy()
+        full = np.concatenate([dr, [0.0]])
+        dp = full[np.where(pose_idx >= 0, pose_idx, dummy)]
+        if c.refine_extrinsics:
+            R2 = Rotation.from_rotvec(dp[:, :3]).as_matrix() @ R
+            c2 = cc + dp[:, 3:]
+        if c.refine_intrinsics:
+            k2 = intr + full[np.where(intr_idx >= 0, intr_idx, dummy)]
+        return R2, c2, k2, Xu + dx
+
+    cost, state = evaluate(R, cc, intr, Xu)
+    cost0 = cost
+    lam, nu = 1e-4, 2.0
+    ftol, ptol = float(c.function_tolerance), float(c.parameter_tolerance)
+    it = 0
+    accepted = 0
+    lin = None
+    for it in range(int(c.max_iterations)):
+        if lin is None:
+            huv, guv, a_r, a_x = linearise(state)
+            S, g_r, V, g_x, hrx = normal_equations(huv, guv, a_r, a_x)
+            lin = (huv, guv, a_r, a_x, S, g_r, V, g_x, hrx)
+        huv, guv, a_r, a_x, S, g_r, V, g_x, hrx = lin
+        dr, dx = solve(S, g_r, V, g_x, hrx, lam)
+        # model decrease from the image-space linearisation
+        full = np.concatenate([dr, [0.0]])
+        duv = np.einsum("mki,mi->mk", a_r, full[ridx]) + np.einsum("mki,mi->mk", a_x, dx[op])
+        pred = -(np.einsum("mk,mk->", guv, duv) + 0.5 * np.einsum("mk,mkl,ml->", duv, huv, duv))
+        cand = apply(dr, dx, R, cc, intr, Xu)
+        new_cost, new_state = evaluate(*cand)
+        actual = cost - new_cost
+        rho_q = actual / pred if pred > 0 else -1.0
+        step_norm = np.sqrt((dr ** 2).sum() + (dx ** 2).sum())
+        x_norm = np.sqrt((Xu ** 2).sum() + (cc ** 2).sum())
+        if actual > 0 and rho_q > 1e-3:
+            R, cc, intr, Xu = cand
+            state, lin = new_state, None
+            lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho_q - 1.0) ** 3)
+            nu = 2.0
+            accepted += 1
+            done = actual <= ftol * cost or step_norm <= ptol * (x_norm + ptol)
+            cost = new_cost
+            if done:
+                break
+        else:
+            lam *= nu
+            nu *= 2.0
+            if lam > 1e16:
+                break
+
+    # write back
+    X[pts_used] = Xu
+    _write_back(rec, pb, R, cc, intr, X, pts_used, c)
+    uv1, _, ok1 = _project(R, cc, intr, X, pb.obs_img, pb.obs_pt, cam_of_image)
+    err1 = np.linalg.norm(uv1 - pb.obs_xy, axis=1)[ok1]
+    stats.update({
+        "reprojection_error_after_px": float(err1.mean()) if len(err1) else float("nan"),
+        "median_reprojection_error_before_px": float(np.median(err0)) if len(err0) else float("nan"),
+        "median_reprojection_error_after_px": float(np.median(err1)) if len(err1) else float("nan"),
+        "initial_cost": cost0, "final_cost": cost,
+        "iterations": int(it + 1), "accepted_steps": accepted,
+        "time_s": time.perf_counter() - t0,
+    })
+    log.info("BA: %d images, %d points, %d obs; reprojection error %.3f -> %.3f px; "
+             "cost %.4g -> %.4g; %d iterations, %.2f s", n_img, n_pts, n_obs,
+             stats["reprojection_error_before_px"], stats["reprojection_error_after_px"],
+             cost0, cost, stats["iterations"], stats["time_s"])
+    return stats
+
+
+def _write_back(rec, pb: _Problem, R, cc, intr, X, pts_used, c) -> None:
+    import pycolmap
+
+    if c.refine_extrinsics:
+        for k, i in enumerate(pb.image_ids):
+            im = rec.images[i]
+            t = -R[k] @ cc[k]
+            rec.frame(im.frame_id).set_cam_from_world(
+                im.camera_id, pycolmap.Rigid3d(pycolmap.Rotation3d(R[k]), t))
+    for j in pts_used:
+        rec.points3D[int(pb.point_ids[j])].xyz = X[j]
+    if c.refine_intrinsics:
+        for q, cid in enumerate(pb.camera_ids):
+            cam = rec.cameras[cid]
+            k = intr[q]
+            cam.params = list(k) if pb.cam_model[q] == "PINHOLE" else [k[0], k[2], k[3]]
+    rec.update_point_3d_errors()

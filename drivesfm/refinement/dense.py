@@ -1,0 +1,429 @@
+"""Dense features for featuremetric refinement, stored as sparse patches around keypoints.
+
+Two backends behind one interface (:class:`DenseExtractor`):
+
+- ``filters`` (default): a fixed filter bank, no learned weights, a few ms per frame
+  on a CPU. Per scale ``sigma``: a band-pass (difference of Gaussians) of the
+  intensity and the two scale-normalised first derivatives of the Gaussian-smoothed
+  image; all channels are then L2-normalised per pixel.
+- ``onnx``: learned dense descriptors from an ONNX model such as DISK
+  (input ``image`` float32 (1,3,H,W) RGB in [0,1], H and W multiples of 16;
+  output ``descriptors`` (1,C,H,W)). About 3 s per KITTI frame on 2 CPU threads.
+
+Only ``patch_size`` x ``patch_size`` patches around the keypoints that are needed
+are kept, in half precision, so memory grows with the number of keypoints and not
+with the image area (:class:`FeaturePatches`). :meth:`FeaturePatches.interpolate`
+evaluates features and their spatial derivatives at many sub-pixel positions at
+once (bicubic Catmull-Rom, as Ceres' ``BiCubicInterpolator``, or bilinear).
+
+Coordinates: every position passed in or out is in the COLMAP convention (the
+top-left image corner is (0, 0), the centre of pixel (0, 0) is (0.5, 0.5)). The
+one conversion to array indices happens inside this module.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import cv2
+import numpy as np
+
+from ..config import ConfigError, merge, to_dict
+from ..io import InputError, atomic_path, read_image
+
+log = logging.getLogger(__name__)
+
+default_conf: dict[str, Any] = {
+    "backend": "filters",        # filters | onnx
+    "max_edge": 1600,            # images are downscaled so that max(H, W) <= max_edge
+    "patch_size": 16,            # side of the stored patch around each keypoint (feature pixels)
+    "dtype": "half",             # half | float: storage precision of the patches
+    "l2_normalize": True,        # per-pixel L2 normalisation of the feature vector
+    "interpolation": "bicubic",  # bicubic | bilinear
+    "filters": {
+        "sigmas": [1.0, 2.0, 4.0],  # Gaussian scales (pixels); 3 channels per scale
+    },
+    "onnx": {
+        "path": None,            # e.g. ../shared/models/disk_depth_dense_1248x384.onnx
+        "input": "image",
+        "output": "descriptors",
+        "num_threads": 2,
+    },
+}
+
+_BACKENDS = ("filters", "onnx")
+
+
+def load_conf(conf: Mapping[str, Any] | None = None) -> Any:
+    """``default_conf`` merged with ``conf`` and checked; unknown keys raise ConfigError."""
+    c = merge(default_conf, conf, where="refine.dense_features")
+    if c.backend not in _BACKENDS:
+        raise ConfigError(f"refine.dense_features.backend: {c.backend!r} is not one of {_BACKENDS}")
+    if c.dtype not in ("half", "float"):
+        raise ConfigError(f"refine.dense_features.dtype: {c.dtype!r} is not 'half' or 'float'")
+    if c.interpolation not in ("bicubic", "bilinear"):
+        raise ConfigError(f"refine.dense_features.interpolation: {c.interpolation!r} "
+                          "is not 'bicubic' or 'bilinear'")
+    if int(c.patch_size) < 6:
+        raise ConfigError("refine.dense_features.patch_size: must be at least 6")
+    if int(c.max_edge) < 16:
+        raise ConfigError("refine.dense_features.max_edge: must be at least 16")
+    if not c.filters.sigmas or any(float(s) <= 0 for s in c.filters.sigmas):
+        raise ConfigError("refine.dense_features.filters.sigmas: a non-empty list of positive scales")
+    if c.backend == "onnx" and not c.onnx.path:
+        raise ConfigError("refine.dense_features.onnx.path: required for backend 'onnx'")
+    return c
+
+
+# --------------------------------------------------------------------------------------
+# Dense feature maps
+# --------------------------------------------------------------------------------------
+
+class DenseExtractor:
+    """Image (H, W) uint8 -> dense feature map (H', W', C) float32 and the scale (sx, sy).
+
+    ``sx = W'/W`` and ``sy = H'/H`` map COLMAP image coordinates to COLMAP coordinates
+    of the feature map.
+    """
+
+    def __init__(self, conf: Mapping[str, Any] | None = None):
+        self.conf = load_conf(conf)
+        self._session = None
+        if self.conf.backend == "onnx":
+            self._session = self._open_onnx()
+
+    @property
+    def channels(self) -> int | None:
+        if self.conf.backend == "filters":
+            return 3 * len(self.conf.filters.sigmas)
+        return None
+
+    def _open_onnx(self):
+        import onnxruntime as ort
+
+        path = Path(self.conf.onnx.path)
+        if not path.is_file():
+            raise InputError(f"{path}: ONNX dense-feature model not found")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = int(self.conf.onnx.num_threads)
+        opts.inter_op_num_threads = 1
+        sess = ort.InferenceSession(str(path), sess_options=opts,
+                                    providers=["CPUExecutionProvider"])
+        names_in = [i.name for i in sess.get_inputs()]
+        names_out = [o.name for o in sess.get_outputs()]
+        if self.conf.onnx.input not in names_in or self.conf.onnx.output not in names_out:
+            raise ConfigError(f"refine.dense_features.onnx: model {path} has inputs {names_in} "
+                              f"and outputs {names_out}")
+        return sess
+
+    def target_size(self, width: int, height: int) -> tuple[int, int]:
+        """Feature-map size (W', H') for an image of the given size."""
+        scale = min(1.0, float(self.conf.max_edge) / max(width, height))
+        w, h = width * scale, height * scale
+        if self.conf.backend == "onnx":  # the U-Net needs multiples of 16
+            return max(16, int(round(w / 16)) * 16), max(16, int(round(h / 16)) * 16)
+        return max(1, int(round(w))), max(1, int(round(h)))
+
+    def __call__(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if image.ndim == 3:
+            gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+            rgb = image
+        else:
+            gray, rgb = image, None
+        h, w = gray.shape[:2]
+        tw, th = self.target_size(w, h)
+        scale = np.array([tw / w, th / h], np.float64)
+        if self.conf.backend == "filters":
+            img = gray if (tw, th) == (w, h) else cv2.resize(gray, (tw, th), interpolation=cv2.INTER_AREA)
+            fmap = filter_bank(img, self.conf.filters.sigmas)
+        else:
+            if rgb is None:
+                rgb = np.repeat(gray[..., None], 3, axis=2)
+            img = rgb if (tw, th) == (w, h) else cv2.resize(
+                rgb, (tw, th), interpolation=cv2.INTER_AREA if tw < w else cv2.INTER_LINEAR)
+            x = (img.astype(np.float32) / 255.0).transpose(2, 0, 1)[None]
+            out = self._session.run([self.conf.onnx.output], {self.conf.onnx.input: x})[0]
+            fmap = np.ascontiguousarray(out[0].transpose(1, 2, 0), dtype=np.float32)
+        if self.conf.l2_normalize:
+            fmap /= np.maximum(np.linalg.norm(fmap, axis=2, keepdims=True), 1e-12)
+        return fmap, scale
+
+
+def filter_bank(gray: np.ndarray, sigmas) -> np.ndarray:
+    """(H, W, 3*len(sigmas)) float32: per scale a DoG band-pass and the two derivatives.
+
+    Derivatives are scale-normalised (multiplied by sigma) so that the scales have
+    comparable magnitudes before the per-pixel normalisation.
+    """
+    img = gray.astype(np.float32) / 255.0
+    chans = []
+    for s in sigmas:
+        s = float(s)
+        g1 = cv2.GaussianBlur(img, (0, 0), s, borderType=cv2.BORDER_REFLECT)
+        g2 = cv2.GaussianBlur(img, (0, 0), 2.0 * s, borderType=cv2.BORDER_REFLECT)
+        gx = cv2.Sobel(g1, cv2.CV_32F, 1, 0, ksize=1, scale=0.5, borderType=cv2.BORDER_REFLECT)
+        gy = cv2.Sobel(g1, cv2.CV_32F, 0, 1, ksize=1, scale=0.5, borderType=cv2.BORDER_REFLECT)
+        chans += [g1 - g2, s * gx, s * gy]
+    return np.ascontiguousarray(np.stack(chans, axis=2))
+
+
+# --------------------------------------------------------------------------------------
+# Sparse patches
+# --------------------------------------------------------------------------------------
+
+@dataclass
+class FeaturePatches:
+    """Feature patches around keypoints of many images, in one array for vectorised lookups.
+
+    ``patches[k]`` is a (P, P, C) patch whose pixel (0, 0) is feature-map pixel
+    ``origins[k]`` (integer index, x then y) of an image whose feature map has
+    ``scales[k]`` (sx, sy) feature pixels per image pixel. ``index[name][i]`` is the
+    row of keypoint ``i`` of image ``name`` in ``patches``, or -1 if not stored.
+    """
+
+    patches: np.ndarray                 # (K, P, P, C) float16 or float32
+    origins: np.ndarray                 # (K, 2) int32
+    scales: np.ndarray                  # (K, 2) float32
+    index: dict[str, np.ndarray]        # name -> (N,) int64
+    interpolation: str = "bicubic"
+    conf: dict = field(default_factory=dict)
+
+    @property
+    def patch_size(self) -> int:
+        return int(self.patches.shape[1])
+
+    @property
+    def channels(self) -> int:
+        return int(self.patches.shape[3])
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.patches.nbytes + self.origins.nbytes + self.scales.nbytes
+                   + sum(v.nbytes for v in self.index.values()))
+
+    def __len__(self) -> int:
+        return int(self.patches.shape[0])
+
+    def ids(self, name: str, kp_idx: np.ndarray | None = None) -> np.ndarray:
+        """Patch rows of keypoints ``kp_idx`` of image ``name`` (-1 where none is stored)."""
+        if name not in self.index:
+            n = 0 if kp_idx is None else len(kp_idx)
+            return np.full(n, -1, np.int64)
+        idx = self.index[name]
+        return idx if kp_idx is None else idx[np.asarray(kp_idx, np.int64)]
+
+    def interpolate(self, ids: np.ndarray, xy: np.ndarray, grad: bool = True,
+                    chunk: int | None = None):
+        """Features at image positions ``xy`` (M, 2) (COLMAP coords) in patches ``ids`` (M,).
+
+        Returns ``f`` (M, C) float32, ``df`` (M, C, 2) float32 (derivative with respect to
+        the image x and y, or None when ``grad`` is False) and ``inside`` (M,) bool. A
+        position outside the interpolable part of its patch is clamped to it (constant
+        feature, zero derivative there) and has ``inside`` False.
+        """
+        ids = np.asarray(ids, np.int64)
+        xy = np.asarray(xy, np.float64)
+        m, c = len(ids), self.channels
+        if chunk is None:  # keep the gathered neighbourhoods to ~64 MB of float32
+            chunk = max(1024, (16 << 20) // (16 * c))
+        f = np.empty((m, c), np.float32)
+        df = np.empty((m, c, 2), np.float32) if grad else None
+        inside = np.empty(m, bool)
+        for s in range(0, m, chunk):
+            e = min(m, s + chunk)
+            fi, dfi, ins = _interp(self.patches, self.origins, self.scales, ids[s:e], xy[s:e],
+                                   grad, self.interpolation)
+            f[s:e] = fi
+            if grad:
+                df[s:e] = dfi
+            inside[s:e] = ins
+        return f, df, inside
+
+    def subset(self, ids: np.ndarray) -> "FeaturePatches":
+        """A copy holding only patch rows ``ids`` (indices are remapped)."""
+        ids = np.asarray(ids, np.int64)
+        remap = np.full(len(self), -1, np.int64)
+        remap[ids] = np.arange(len(ids))
+        index = {n: np.where(v >= 0, remap[np.maximum(v, 0)], -1) for n, v in self.index.items()}
+        return FeaturePatches(self.patches[ids], self.origins[ids], self.scales[ids], index,
+                              self.interpolation, dict(self.conf))
+
+    def save(self, path: str | Path) -> None:
+        """Write to HDF5 atomically (one dataset per array, one per image index)."""
+        import h5py
+
+        with atomic_path(path) as tmp:
+            with h5py.File(tmp, "w") as h5:
+                h5.create_dataset("patches", data=self.patches)
+                h5.create_dataset("origins", data=self.origins)
+                h5.create_dataset("scales", data=self.scales)
+                grp = h5.create_group("index")
+                for name, v in self.index.items():
+                    grp.create_dataset(name.replace("/", "\\"), data=v)
+                h5.attrs["interpolation"] = self.interpolation
+                import json
+                h5.attrs["conf"] = json.dumps(self.conf)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "FeaturePatches":
+        import json
+
+        import h5py
+
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"{path}: feature patches file not found")
+        with h5py.File(path, "r") as h5:
+            index = {k.replace("\\", "/"): v[()] for k, v in h5["index"].items()}
+            return cls(h5["patches"][()], h5["origins"][()], h5["scales"][()], index,
+                       str(h5.attrs["interpolation"]), json.loads(h5.attrs["conf"]))
+
+
+def _cubic_weights(t: np.ndarray):
+    """Catmull-Rom weights (and derivatives) for the 4 samples at -1, 0, 1, 2; t in [0, 1)."""
+    t2, t3 = t * t, t * t * t
+    w = np.stack([(-t3 + 2 * t2 - t), (3 * t3 - 5 * t2 + 2), (-3 * t3 + 4 * t2 + t), (t3 - t2)], -1) * 0.5
+    dw = np.stack([(-3 * t2 + 4 * t - 1), (9 * t2 - 10 * t), (-9 * t2 + 8 * t + 1), (3 * t2 - 2 * t)], -1) * 0.5
+    return w, dw
+
+
+def _interp(patches, origins, scales, ids, xy, grad, mode):
+    p = patches.shape[1]
+    c = patches.shape[3]
+    sc = scales[ids].astype(np.float64)
+    # COLMAP image coords -> feature-map index coords -> patch-local index coords
+    loc = xy * sc - 0.5 - origins[ids]
+    if mode == "bicubic":
+        lo, hi, taps, off = 1.0, p - 2.0, 4, -1
+    else:
+        lo, hi, taps, off = 0.0, p - 1.0, 2, 0
+    inside = np.all((loc >= lo) & (loc <= hi), axis=1)
+    clipped = np.clip(loc, lo, hi)
+    i0 = np.minimum(np.floor(clipped), hi - 1).astype(np.int64)  # so that t in [0, 1]
+    t = clipped - i0
+    # zero derivative where the position was clamped (constant extension)
+    moving = (loc >= lo) & (loc <= hi)
+    if mode == "bicubic":
+        wx, dwx = _cubic_weights(t[:, 0])
+        wy, dwy = _cubic_weights(t[:, 1])
+    else:
+        wx = np.stack([1 - t[:, 0], t[:, 0]], -1)
+        wy = np.stack([1 - t[:, 1], t[:, 1]], -1)
+        dwx = np.broadcast_to(np.array([-1.0, 1.0]), wx.shape)
+        dwy = dwx
+    rng = np.arange(taps) + off
+    rows = i0[:, 1, None] + rng          # (M, taps) y indices
+    cols = i0[:, 0, None] + rng          # (M, taps) x indices
+    flat = (ids[:, None, None] * p + rows[:, :, None]) * p + cols[:, None, :]
+    v = np.take(patches.reshape(-1, c), flat.reshape(-1), axis=0).astype(np.float32)
+    v = v.reshape(len(ids), taps, taps, c)
+    wx32, wy32 = wx.astype(np.float32), wy.astype(np.float32)
+    a = np.einsum("myxc,mx->myc", v, wx32)
+    f = np.einsum("myc,my->mc", a, wy32)
+    if not grad:
+        return f, None, inside
+    b = np.einsum("myxc,mx->myc", v, dwx.astype(np.float32))
+    fx = np.einsum("myc,my->mc", b, wy32)
+    fy = np.einsum("myc,my->mc", a, dwy.astype(np.float32))
+    # d/dx_image = d/dloc * scale; zero where clamped
+    gx = (sc[:, 0] * moving[:, 0]).astype(np.float32)
+    gy = (sc[:, 1] * moving[:, 1]).astype(np.float32)
+    df = np.stack([fx * gx[:, None], fy * gy[:, None]], axis=2)
+    return f, df, inside
+
+
+def _patch_origins(xy: np.ndarray, scale: np.ndarray, p: int) -> np.ndarray:
+    """Integer feature-map index of patch pixel (0, 0) so that the keypoint sits mid-patch."""
+    u = xy * scale - 0.5
+    return (np.floor(u) - (p // 2 - 1)).astype(np.int32)
+
+
+def extract_patches_from_map(fmap: np.ndarray, scale: np.ndarray, xy: np.ndarray,
+                             patch_size: int, dtype=np.float16) -> tuple[np.ndarray, np.ndarray]:
+    """Patches (N, P, P, C) around COLMAP positions ``xy`` (N, 2) and their origins (N, 2)."""
+    p = int(patch_size)
+    h, w, c = fmap.shape
+    origins = _patch_origins(np.asarray(xy, np.float64), scale, p)
+    pad = p
+    padded = np.pad(fmap, ((pad, pad), (pad, pad), (0, 0)), mode="edge")
+    ox = np.clip(origins[:, 0] + pad, 0, w + pad)
+    oy = np.clip(origins[:, 1] + pad, 0, h + pad)
+    rng = np.arange(p)
+    rows = oy[:, None] + rng
+    cols = ox[:, None] + rng
+    out = padded[rows[:, :, None], cols[:, None, :]]          # (N, P, P, C)
+    # positions far outside the image: the clip above shifts the patch; record the true origin
+    origins = np.stack([ox - pad, oy - pad], 1).astype(np.int32)
+    return out.astype(dtype), origins
+
+
+ImageSource = Mapping[str, "np.ndarray | str | Path"]
+
+
+def _get_image(images: ImageSource | Callable[[str], np.ndarray], name: str) -> np.ndarray:
+    if callable(images) and not isinstance(images, Mapping):
+        return images(name)
+    if name not in images:
+        raise InputError(f"refinement: no image given for {name!r}")
+    img = images[name]
+    if isinstance(img, (str, Path)):
+        return read_image(img)
+    return np.asarray(img)
+
+
+def extract_features(images: ImageSource | Callable[[str], np.ndarray],
+                     keypoints: Mapping[str, np.ndarray],
+                     conf: Mapping[str, Any] | None = None,
+                     keep: Mapping[str, np.ndarray] | None = None,
+                     extractor: DenseExtractor | None = None,
+                     progress_desc: str | None = "dense features") -> FeaturePatches:
+    """Dense features of every image, kept as patches around its (selected) keypoints.
+
+    ``images``: name -> uint8 array (H, W) or (H, W, 3) RGB, or a path (read with
+    :func:`drivesfm.io.read_image`), or a callable name -> array.
+    ``keypoints``: name -> (N, 2) COLMAP coordinates. ``keep``: name -> keypoint
+    indices (or a boolean mask) to store patches for; default all.
+    """
+    from ..stage import progress
+
+    extractor = extractor or DenseExtractor(conf)
+    c = extractor.conf
+    dtype = np.float16 if c.dtype == "half" else np.float32
+    names = sorted(keypoints)
+    all_p, all_o, all_s, index = [], [], [], {}
+    total = 0
+    t0 = time.perf_counter()
+    it = progress(names, desc=progress_desc) if progress_desc else names
+    for name in it:
+        kps = np.asarray(keypoints[name], np.float64).reshape(-1, 2)
+        sel = np.arange(len(kps))
+        if keep is not None:
+            k = np.asarray(keep.get(name, np.zeros(0, np.int64)))
+            sel = np.flatnonzero(k) if k.dtype == bool else np.unique(k.astype(np.int64))
+        idx = np.full(len(kps), -1, np.int64)
+        if len(sel):
+            fmap, scale = extractor(_get_image(images, name))
+            p, o = extract_patches_from_map(fmap, scale, kps[sel], c.patch_size, dtype)
+            all_p.append(p)
+            all_o.append(o)
+            all_s.append(np.broadcast_to(scale.astype(np.float32), (len(sel), 2)))
+            idx[sel] = total + np.arange(len(sel))
+            total += len(sel)
+        index[name] = idx
+    if all_p:
+        patches = np.concatenate(all_p)
+        origins = np.concatenate(all_o)
+        scales = np.ascontiguousarray(np.concatenate(all_s))
+    else:
+        ch = extractor.channels or 1
+        patches = np.zeros((0, c.patch_size, c.patch_size, ch), dtype)
+        origins = np.zeros((0, 2), np.int32)
+        scales = np.zeros((0, 2), np.float32)
+    fp = FeaturePatches(patches, origins, scales, index, str(c.interpolation), to_dict(c))
+    log.info("dense features (%s): %d patches of %dx%dx%d from %d images, %.1f MB, %.1f s",
+             c.backend, len(fp), c.patch_size, c.patch_size, fp.channels, len(names),
+             fp.nbytes / 2**20, time.perf_counter() - t0)
+    return fp

@@ -1,0 +1,544 @@
+"""Featuremetric keypoint adjustment (KA) on tentative tracks, before mapping.
+
+Tentative tracks are the connected components of the graph whose nodes are
+(image, keypoint) and whose edges are the verified matches. A component with two
+keypoints in one image is split: its edges are merged again greedily, strongest
+match first, skipping any merge that would put two keypoints of one image in one
+track (edges left out are dropped). Tracks longer than ``max_kps_per_problem`` are
+cut into pieces of consecutive images.
+
+Per track, the keypoint with the highest connectivity (number of matches; ties:
+summed match score, then lowest image/keypoint) is held fixed and the others move
+by at most ``bound`` pixels per coordinate to minimise
+
+    sum_edges w_ij * rho(|f_i(x_i) - f_j(x_j)|^2)
+
+(``featuremetric``), or ``sum_i rho(|f_i(x_i) - f_root(x_root)|^2)``
+(``topological_reference``), with ``f`` the interpolated dense features and
+``rho`` the robust loss. All tracks are solved together by a batched
+Levenberg-Marquardt: residuals and Jacobians are computed for every edge at once;
+each track is an independent dense block of the normal equations, solved in
+batches of equal size; damping, step acceptance and convergence are per track.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from ..config import ConfigError, merge
+from ..io import InputError
+from .dense import FeaturePatches
+from .losses import check_loss, make_loss
+
+log = logging.getLogger(__name__)
+
+default_conf: dict[str, Any] = {
+    "apply": True,
+    "strategy": "featuremetric",        # featuremetric | topological_reference
+    "bound": 4.0,                       # max displacement per coordinate (pixels)
+    "loss": {"name": "cauchy", "params": [0.25]},
+    "weight_by": "score",               # score (match confidence) | sim (feature similarity) | none
+    "max_iterations": 100,
+    "function_tolerance": 0.0,          # Ceres semantics: |dcost| / cost
+    "parameter_tolerance": 1.0e-5,      # Ceres semantics: |dx| <= tol * (|x| + tol), per track
+    "split_in_subproblems": True,
+    "max_kps_per_problem": 50,          # longer tracks are cut into pieces of consecutive images
+    "min_track_length": 2,
+}
+
+_STRATEGIES = ("featuremetric", "topological_reference")
+
+
+def load_conf(conf: Mapping[str, Any] | None = None) -> Any:
+    c = merge(default_conf, conf, where="refine.KA")
+    if c.strategy not in _STRATEGIES:
+        raise ConfigError(f"refine.KA.strategy: {c.strategy!r} is not one of {_STRATEGIES}")
+    if c.weight_by not in ("score", "sim", "none"):
+        raise ConfigError(f"refine.KA.weight_by: {c.weight_by!r} is not score, sim or none")
+    if float(c.bound) <= 0:
+        raise ConfigError("refine.KA.bound: must be positive")
+    if int(c.max_kps_per_problem) < 2:
+        raise ConfigError("refine.KA.max_kps_per_problem: must be at least 2")
+    if int(c.min_track_length) < 2:
+        raise ConfigError("refine.KA.min_track_length: must be at least 2")
+    check_loss(c.loss, "refine.KA.loss")
+    return c
+
+
+# --------------------------------------------------------------------------------------
+# Tracks
+# --------------------------------------------------------------------------------------
+
+@dataclass
+class Tracks:
+    """Tentative tracks over (image, keypoint) nodes; at most one keypoint per image per track."""
+
+    names: list[str]          # image names, sorted
+    node_image: np.ndarray    # (K,) int64 index into names
+    node_kp: np.ndarray       # (K,) int64 keypoint index in its image
+    node_track: np.ndarray    # (K,) int64 track id in 0..T-1
+    edges: np.ndarray         # (E, 2) int64 node indices, both ends in one track
+    edge_score: np.ndarray    # (E,) float64 match score
+    fixed: np.ndarray         # (T,) int64 node held fixed in each track
+    num_split: int = 0        # components that had two keypoints in one image
+    num_dropped_edges: int = 0
+
+    @property
+    def num_tracks(self) -> int:
+        return int(len(self.fixed))
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return np.bincount(self.node_track, minlength=self.num_tracks)
+
+    def track_nodes(self, t: int) -> np.ndarray:
+        return np.flatnonzero(self.node_track == t)
+
+
+def _components(n: int, edges: np.ndarray) -> np.ndarray:
+    if n == 0:
+        return np.zeros(0, np.int64)
+    g = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
+    _, lab = connected_components(g, directed=False)
+    return lab.astype(np.int64)
+
+
+def _relabel(labels: np.ndarray) -> np.ndarray:
+    """Labels 0..T-1 ordered by the smallest node of each label (deterministic)."""
+    _, first = np.unique(labels, return_index=True)
+    order = np.argsort(first, kind="stable")
+    uniq = np.unique(labels)[order]
+    lut = np.empty(uniq.max() + 1 if len(uniq) else 0, np.int64)
+    lut[uniq] = np.arange(len(uniq))
+    return lut[labels]
+
+
+def _has_conflict(labels: np.ndarray, node_image: np.ndarray) -> np.ndarray:
+    """Boolean per label: two nodes of one image."""
+    nl = labels.max() + 1 if len(labels) else 0
+    order = np.lexsort((node_image, labels))
+    l_s, i_s = labels[order], node_image[order]
+    dup = (l_s[1:] == l_s[:-1]) & (i_s[1:] == i_s[:-1])
+    bad = np.zeros(nl, bool)
+    bad[l_s[1:][dup]] = True
+    return bad
+
+
+def _greedy_split(nodes: np.ndarray, edges: np.ndarray, weights: np.ndarray,
+                  node_image: np.ndarray) -> np.ndarray:
+    """Union-find over ``edges`` (strongest first) refusing merges that repeat an image.
+
+    Returns a label per node of ``nodes`` (global node ids) - only used on the few
+    components with a conflict, so the Python loop is over a small set of edges.
+    """
+    local = {int(v): i for i, v in enumerate(nodes)}
+    parent = list(range(len(nodes)))
+    images = [{int(node_image[v])} for v in nodes]
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    order = np.lexsort((np.arange(len(edges)), -weights))
+    for e in order:
+        a, b = find(local[int(edges[e, 0])]), find(local[int(edges[e, 1])])
+        if a == b or images[a] & images[b]:
+            continue
+        if len(images[a]) < len(images[b]):
+            a, b = b, a
+        parent[b] = a
+        images[a] |= images[b]
+        images[b] = set()
+    return np.array([find(i) for i in range(len(nodes))], np.int64)
+
+
+def build_tracks(matches: Mapping[tuple[str, str], np.ndarray],
+                 scores: Mapping[tuple[str, str], np.ndarray] | None = None,
+                 num_keypoints: Mapping[str, int] | None = None,
+                 max_kps_per_problem: int | None = 50,
+                 min_track_length: int = 2) -> Tracks:
+    """Tentative tracks from verified matches (see the module docstring)."""
+    names = set()
+    for a, b in matches:
+        names.update((a, b))
+    if num_keypoints is not None:
+        names.update(num_keypoints)
+    names = sorted(names)
+    img_id = {n: i for i, n in enumerate(names)}
+    src, dst, wts = [], [], []
+    for key in sorted(matches):
+        a, b = key
+        m = np.asarray(matches[key]).reshape(-1, 2).astype(np.int64)
+        if a == b or len(m) == 0:
+            continue
+        if num_keypoints is not None:
+            for col, n in ((0, a), (1, b)):
+                if n not in num_keypoints:
+                    raise InputError(f"refinement: matches name image {n!r} without keypoints")
+                if m[:, col].min() < 0 or m[:, col].max() >= num_keypoints[n]:
+                    raise InputError(f"refinement: matches {key} index keypoints outside "
+                                     f"0..{num_keypoints[n] - 1} of {n!r}")
+        s = (np.ones(len(m)) if scores is None or key not in scores
+             else np.asarray(scores[key], np.float64).reshape(-1))
+        if len(s) != len(m):
+            raise InputError(f"refinement: {len(s)} scores for {len(m)} matches of {key}")
+        src.append(img_id[a] * (1 << 32) + m[:, 0])
+        dst.append(img_id[b] * (1 << 32) + m[:, 1])
+        wts.append(s)
+    empty = Tracks(names, *(np.zeros(0, np.int64) for _ in range(3)), np.zeros((0, 2), np.int64),
+                   np.zeros(0), np.zeros(0, np.int64))
+    if not src:
+        return empty
+    src, dst, wts = np.concatenate(src), np.concatenate(dst), np.concatenate(wts)
+    keys, inv = np.unique(np.concatenate([src, dst]), return_inverse=True)
+    node_image = keys >> 32
+    node_kp = keys & ((1 << 32) - 1)
+    e = inv.reshape(2, -1).T
+    e = np.sort(e, axis=1)
+    # undirected duplicates (a,b) and (b,a), or a pair listed twice: keep the best score
+    order = np.lexsort((-wts, e[:, 1], e[:, 0]))
+    e, wts = e[order], wts[order]
+    first = np.ones(len(e), bool)
+    first[1:] = np.any(e[1:] != e[:-1], axis=1)
+    e, wts = e[first], wts[first]
+    n = len(keys)
+
+    labels = _components(n, e)
+    bad = _has_conflict(labels, node_image)
+    num_split = int(bad.sum())
+    if num_split:
+        base = labels.max() + 1
+        bad_nodes = np.flatnonzero(bad[labels])
+        bad_edges = np.flatnonzero(bad[labels[e[:, 0]]])
+        sub = _greedy_split(bad_nodes, e[bad_edges], wts[bad_edges], node_image)
+        labels = labels.copy()
+        labels[bad_nodes] = base + sub
+    if max_kps_per_problem and len(labels):
+        labels = _relabel(labels)
+        size = np.bincount(labels)
+        big = size[labels] > max_kps_per_problem
+        if big.any():
+            order = np.lexsort((node_image, labels))
+            rank = np.empty(n, np.int64)
+            starts = np.concatenate([[0], np.cumsum(size)[:-1]])
+            rank[order] = np.arange(n) - starts[labels[order]]
+            chunk = np.where(big, rank // max_kps_per_problem, 0)
+            labels = labels * (n + 1) + chunk
+    # keep only edges inside one label, then re-derive connected pieces
+    keep = labels[e[:, 0]] == labels[e[:, 1]]
+    dropped = int((~keep).sum())
+    e, wts = e[keep], wts[keep]
+    labels = _components(n, e)
+    size = np.bincount(labels)
+    in_track = size[labels] >= max(2, min_track_length)
+    # compact nodes
+    nodes = np.flatnonzero(in_track)
+    remap = np.full(n, -1, np.int64)
+    remap[nodes] = np.arange(len(nodes))
+    ekeep = in_track[e[:, 0]]
+    e, wts = remap[e[ekeep]], wts[ekeep]
+    node_image, node_kp = node_image[nodes], node_kp[nodes]
+    if len(nodes) == 0:
+        return Tracks(names, node_image, node_kp, np.zeros(0, np.int64), e, wts,
+                      np.zeros(0, np.int64), num_split, dropped)
+    node_track = _relabel(labels[nodes])
+    t = node_track.max() + 1
+    deg = np.bincount(e.ravel(), minlength=len(nodes))
+    wsum = np.bincount(e.ravel(), weights=np.repeat(wts, 2), minlength=len(nodes))
+    # per track: highest degree, then highest summed score, then lowest node id
+    order = np.lexsort((np.arange(len(nodes)), -wsum, -deg, node_track))
+    first = np.ones(len(order), bool)
+    first[1:] = node_track[order][1:] != node_track[order][:-1]
+    fixed = np.empty(t, np.int64)
+    fixed[node_track[order][first]] = order[first]
+    return Tracks(names, node_image, node_kp, node_track, e, wts, fixed, num_split, dropped)
+
+
+# --------------------------------------------------------------------------------------
+# Batched Levenberg-Marquardt over independent blocks
+# --------------------------------------------------------------------------------------
+
+class _BlockLayout:
+    """Dense normal-equation blocks, one per track, grouped by block size.
+
+    Free nodes of track ``t`` get local indices 0..n_t-1; the block of track ``t``
+    occupies ``(2 n_t)^2`` entries of a flat buffer at ``offset[t]``; tracks are laid
+    out by increasing ``n_t`` so that each size group is one contiguous slice.
+    """
+
+    def __init__(self, node_track: np.ndarray, free: np.ndarray, num_tracks: int):
+        n_free = np.bincount(node_track[free], minlength=num_tracks)
+        self.n_free = n_free
+        self.track_order = np.lexsort((np.arange(num_tracks), n_free))
+        sizes = (2 * n_free[self.track_order]) ** 2
+        off_sorted = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        self.offset = np.empty(num_tracks, np.int64)
+        self.offset[self.track_order] = off_sorted
+        self.total = int(sizes.sum())
+        # local index of free nodes (by node id within the track)
+        fn = np.flatnonzero(free)
+        order = np.lexsort((fn, node_track[fn]))
+        fn = fn[order]
+        start = np.concatenate([[0], np.cumsum(n_free)[:-1]])
+        self.local = np.full(len(node_track), -1, np.int64)
+        self.local[fn] = np.arange(len(fn)) - start[node_track[fn]]
+        self.groups = []   # (n, tracks (G,), nodes (G, n), flat slice start)
+        nt_sorted = n_free[self.track_order]
+        rank = np.zeros(num_tracks, np.int64)
+        fn_n = n_free[node_track[fn]]
+        for n in np.unique(nt_sorted):
+            if n == 0:
+                continue
+            sel = self.track_order[nt_sorted == n]
+            rank[sel] = np.arange(len(sel))
+            m = fn_n == n
+            nodes = np.empty((len(sel), n), np.int64)
+            nodes[rank[node_track[fn[m]]], self.local[fn[m]]] = fn[m]
+            self.groups.append((int(n), sel, nodes, int(self.offset[sel[0]])))
+
+    def flat_index(self, node_a, node_b, track):
+        """(E, 2, 2) flat indices of the block (a, b) of each edge, -1 where a or b is fixed."""
+        la, lb = self.local[node_a], self.local[node_b]
+        n2 = 2 * self.n_free[track]
+        ii = 2 * la[:, None, None] + np.arange(2)[None, :, None]
+        jj = 2 * lb[:, None, None] + np.arange(2)[None, None, :]
+        idx = self.offset[track][:, None, None] + ii * n2[:, None, None] + jj
+        bad = (la < 0) | (lb < 0)
+        idx[bad] = -1
+        return idx
+
+
+def _solve_blocks(layout: _BlockLayout, hflat: np.ndarray, g_node: np.ndarray,
+                  lam: np.ndarray, active: np.ndarray, min_diag: float = 1e-6):
+    """Damped steps per node (K, 2) and the model's predicted decrease per track."""
+    step = np.zeros_like(g_node)
+    for n, tracks, nodes, start in layout.groups:
+        act = active[tracks]
+        if not act.any():
+            continue
+        m = 2 * n
+        H = hflat[start:start + len(tracks) * m * m].reshape(len(tracks), m, m)[act]
+        g = g_node[nodes[act]].reshape(-1, m)
+        d = np.clip(np.einsum("gii->gi", H), min_diag, 1e32)
+        A = H + (lam[tracks[act]][:, None] * d)[:, :, None] * np.eye(m)
+        dx = -np.linalg.solve(A, g[..., None])[..., 0]
+        step[nodes[act]] = dx.reshape(-1, n, 2)
+    return step
+
+
+def _predicted_decrease(layout: _BlockLayout, hflat: np.ndarray, g_node: np.ndarray,
+                        dx: np.ndarray, num_tracks: int, active: np.ndarray) -> np.ndarray:
+    """-(g.dx + 0.5 dx' H dx) per track for the step actually taken."""
+    pred = np.zeros(num_tracks)
+    for n, tracks, nodes, start in layout.groups:
+        act = active[tracks]
+        if not act.any():
+            continue
+        m = 2 * n
+        H = hflat[start:start + len(tracks) * m * m].reshape(len(tracks), m, m)[act]
+        g = g_node[nodes[act]].reshape(-1, m)
+        d = dx[nodes[act]].reshape(-1, m)
+        pred[tracks[act]] = -(np.einsum("gi,gi->g", g, d)
+                              + 0.5 * np.einsum("gi,gij,gj->g", d, H, d))
+    return pred
+
+
+# --------------------------------------------------------------------------------------
+# Keypoint adjustment
+# --------------------------------------------------------------------------------------
+
+def keypoint_adjustment(keypoints: Mapping[str, np.ndarray],
+                        matches: Mapping[tuple[str, str], np.ndarray],
+                        features: FeaturePatches,
+                        conf: Mapping[str, Any] | None = None,
+                        scores: Mapping[tuple[str, str], np.ndarray] | None = None,
+                        tracks: Tracks | None = None) -> tuple[dict[str, np.ndarray], dict]:
+    """Refine keypoints so that their dense features agree along the matches.
+
+    ``keypoints``: name -> (N, 2) COLMAP coordinates; ``matches``: (name0, name1) ->
+    (M, 2) keypoint indices; ``scores``: (name0, name1) -> (M,) confidences in [0, 1]
+    (default 1); ``features``: patches covering the matched keypoints (see
+    :func:`drivesfm.refinement.dense.extract_features`). Returns the refined keypoints
+    (same names, shapes; float32; keypoints in no track unchanged) and statistics.
+    """
+    c = load_conf(conf)
+    t0 = time.perf_counter()
+    out = {n: np.array(k, np.float32, copy=True).reshape(-1, 2) for n, k in keypoints.items()}
+    if tracks is None:
+        tracks = build_tracks(matches, scores, {n: len(k) for n, k in out.items()},
+                              int(c.max_kps_per_problem) if c.split_in_subproblems else None,
+                              int(c.min_track_length))
+    stats = {"num_tracks": tracks.num_tracks, "num_keypoints": int(len(tracks.node_kp)),
+             "num_edges": int(len(tracks.edges)), "num_split_components": tracks.num_split,
+             "num_dropped_edges": tracks.num_dropped_edges}
+    if tracks.num_tracks == 0:
+        stats.update(_empty_stats(time.perf_counter() - t0))
+        return out, stats
+
+    names = tracks.names
+    k = len(tracks.node_kp)
+    x0 = np.empty((k, 2), np.float64)
+    pid = np.empty(k, np.int64)
+    for i, name in enumerate(names):
+        sel = np.flatnonzero(tracks.node_image == i)
+        if len(sel) == 0:
+            continue
+        if name not in out:
+            raise InputError(f"refinement: no keypoints given for {name!r}")
+        x0[sel] = out[name][tracks.node_kp[sel]]
+        pid[sel] = features.ids(name, tracks.node_kp[sel])
+    # nodes without a stored patch cannot move (and do not constrain others)
+    has_patch = pid >= 0
+    if not has_patch.all():
+        log.warning("KA: %d track keypoints have no feature patch; they are kept fixed",
+                    int((~has_patch).sum()))
+    pid_safe = np.maximum(pid, 0)
+
+    free = np.ones(k, bool)
+    free[tracks.fixed] = False
+    free &= has_patch
+    t_count = tracks.num_tracks
+    node_track = tracks.node_track
+
+    if c.strategy == "featuremetric":
+        ea, eb = tracks.edges[:, 0], tracks.edges[:, 1]
+        score = tracks.edge_score
+    else:  # topological_reference: every node against its track's root
+        ea = np.flatnonzero(free)
+        eb = tracks.fixed[node_track[ea]]
+        score = np.ones(len(ea))
+    emask = has_patch[ea] & has_patch[eb]
+    ea, eb, score = ea[emask], eb[emask], score[emask]
+    etrack = node_track[ea]
+    loss = make_loss(c.loss)
+
+    f, df, _ = features.interpolate(pid_safe, x0)
+    f = f.astype(np.float64)
+    df = df.astype(np.float64)
+    if c.weight_by == "score":
+        w = score.astype(np.float64)
+    elif c.weight_by == "sim":
+        w = np.clip(np.einsum("ec,ec->e", f[ea], f[eb]), 0.0, 1.0)
+    else:
+        w = np.ones(len(ea))
+
+    layout = _BlockLayout(node_track, free, t_count)
+    idx_ab = layout.flat_index(ea, eb, etrack)
+    idx_aa = layout.flat_index(ea, ea, etrack)
+    idx_bb = layout.flat_index(eb, eb, etrack)
+    idx_ba = layout.flat_index(eb, ea, etrack)
+    lo, hi = x0 - float(c.bound), x0 + float(c.bound)
+    fa_sign = free[:, None, None].astype(np.float64)
+
+    def edge_terms(fv, e_sel):
+        r = fv[ea[e_sel]] - fv[eb[e_sel]]
+        s = np.einsum("ec,ec->e", r, r)
+        rho, drho = loss(s)
+        return r, w[e_sel] * rho, w[e_sel] * drho
+
+    def track_cost(fv, e_sel):
+        _, cost_e, _ = edge_terms(fv, e_sel)
+        return np.bincount(etrack[e_sel], weights=cost_e, minlength=t_count)
+
+    all_edges = np.ones(len(ea), bool)
+    cost = track_cost(f, all_edges)
+    cost0 = cost.copy()
+    x = x0.copy()
+    lam = np.full(t_count, 1e-4)
+    nu = np.full(t_count, 2.0)
+    active = layout.n_free > 0
+    iters = np.zeros(t_count, np.int64)
+    ftol, ptol = float(c.function_tolerance), float(c.parameter_tolerance)
+    it = 0
+    for it in range(int(c.max_iterations)):
+        if not active.any():
+            break
+        e_sel = active[etrack]
+        r, _, irls = edge_terms(f, e_sel)
+        a, b = ea[e_sel], eb[e_sel]
+        ja = df[a] * fa_sign[a]
+        jb = -df[b] * fa_sign[b]
+        wi = irls[:, None, None]
+        haa = wi * np.einsum("eci,ecj->eij", ja, ja)
+        hbb = wi * np.einsum("eci,ecj->eij", jb, jb)
+        hab = wi * np.einsum("eci,ecj->eij", ja, jb)
+        idx = np.concatenate([idx_aa[e_sel], idx_bb[e_sel], idx_ab[e_sel], idx_ba[e_sel]]).ravel()
+        val = np.concatenate([haa, hbb, hab, hab.transpose(0, 2, 1)]).ravel()
+        ok = idx >= 0
+        hflat = np.bincount(idx[ok], weights=val[ok], minlength=layout.total)
+        ga = irls[:, None] * np.einsum("eci,ec->ei", ja, r)
+        gb = irls[:, None] * np.einsum("eci,ec->ei", jb, r)
+        ab = np.concatenate([a, b])
+        gab = np.concatenate([ga, gb])
+        g_node = np.stack([np.bincount(ab, weights=gab[:, 0], minlength=k),
+                           np.bincount(ab, weights=gab[:, 1], minlength=k)], axis=1)
+
+        step = _solve_blocks(layout, hflat, g_node, lam, active)
+        x_new = np.where(free[:, None], np.clip(x + step, lo, hi), x)
+        dx = x_new - x
+        act_nodes = active[node_track] & free
+        f_new, df_new = f.copy(), df.copy()
+        fi, dfi, _ = features.interpolate(pid_safe[act_nodes], x_new[act_nodes])
+        f_new[act_nodes], df_new[act_nodes] = fi, dfi
+        new_cost = np.where(active, track_cost(f_new, e_sel), cost)
+        pred = _predicted_decrease(layout, hflat, g_node, dx, t_count, active)
+        actual = cost - new_cost
+        rho_q = np.where(pred > 0, actual / np.where(pred > 0, pred, 1.0), -1.0)
+        accept = active & (actual > 0) & (rho_q > 1e-3)
+        reject = active & ~accept
+        an = accept[node_track]
+        x[an], f[an], df[an] = x_new[an], f_new[an], df_new[an]
+        # Ceres' LM trust-region update, as a damping factor lam = 1 / radius
+        lam[accept] *= np.maximum(1.0 / 3.0, 1.0 - (2.0 * rho_q[accept] - 1.0) ** 3)
+        nu[accept] = 2.0
+        lam[reject] *= nu[reject]
+        nu[reject] *= 2.0
+        iters[active] += 1
+        # convergence per track
+        step_norm = np.sqrt(np.bincount(node_track, weights=(dx ** 2).sum(1), minlength=t_count))
+        x_norm = np.sqrt(np.bincount(node_track, weights=(x ** 2).sum(1), minlength=t_count))
+        conv = accept & (step_norm <= ptol * (x_norm + ptol))
+        if ftol > 0:
+            conv |= accept & (actual <= ftol * np.maximum(cost, 1e-300))
+        conv |= lam > 1e16
+        cost = np.where(accept, new_cost, cost)
+        active &= ~conv
+
+    disp = np.linalg.norm(x - x0, axis=1)
+    moved = free
+    for i, name in enumerate(names):
+        sel = np.flatnonzero(tracks.node_image == i)
+        if len(sel):
+            out[name][tracks.node_kp[sel]] = x[sel].astype(np.float32)
+    d = disp[moved] if moved.any() else np.zeros(1)
+    at_bound = np.any(np.abs(x - x0) >= float(c.bound) - 1e-6, axis=1)[moved]
+    stats.update({
+        "num_free_keypoints": int(moved.sum()),
+        "mean_displacement_px": float(d.mean()),
+        "median_displacement_px": float(np.median(d)),
+        "max_displacement_px": float(d.max()),
+        "fraction_at_bound": float(at_bound.mean()) if moved.any() else 0.0,
+        "initial_cost": float(cost0.sum()),
+        "final_cost": float(cost.sum()),
+        "iterations": int(it + 1),
+        "mean_track_iterations": float(iters.mean()),
+        "time_s": time.perf_counter() - t0,
+    })
+    log.info("KA: %d tracks, %d keypoints, mean displacement %.3f px, cost %.4g -> %.4g, %.2f s",
+             stats["num_tracks"], stats["num_keypoints"], stats["mean_displacement_px"],
+             stats["initial_cost"], stats["final_cost"], stats["time_s"])
+    return out, stats
+
+
+def _empty_stats(dt: float) -> dict:
+    return {"num_free_keypoints": 0, "mean_displacement_px": 0.0, "median_displacement_px": 0.0,
+            "max_displacement_px": 0.0, "fraction_at_bound": 0.0, "initial_cost": 0.0,
+            "final_cost": 0.0, "iterations": 0, "mean_track_iterations": 0.0, "time_s": dt}

@@ -1,0 +1,55 @@
+"""Cityscapes label sets and the dynamic-object mask they define."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+#: Cityscapes trainIds 0..18, in order (255 is void).
+TRAIN_ID_NAMES = (
+    "road", "sidewalk", "building", "wall", "fence", "pole", "traffic light",
+    "traffic sign", "vegetation", "terrain", "sky", "person", "rider", "car",
+    "truck", "bus", "train", "motorcycle", "bicycle",
+)
+TRAIN_ID = {name: i for i, name in enumerate(TRAIN_ID_NAMES)}
+VOID = 255
+
+#: Cityscapes label id (0..33, as in cityscapesScripts labels.py) -> trainId (255 = ignored).
+LABEL_ID_TO_TRAIN_ID = np.full(256, VOID, dtype=np.uint8)
+for _label_id, _train_id in {
+    7: 0, 8: 1, 11: 2, 12: 3, 13: 4, 17: 5, 19: 6, 20: 7, 21: 8, 22: 9, 23: 10,
+    24: 11, 25: 12, 26: 13, 27: 14, 28: 15, 31: 16, 32: 17, 33: 18,
+}.items():
+    LABEL_ID_TO_TRAIN_ID[_label_id] = _train_id
+
+#: The classes the reference method treats as dynamic.
+DEFAULT_DYNAMIC_CLASSES = ("person", "rider", "car", "truck", "bus", "train", "motorcycle", "bicycle")
+
+
+def train_ids_of(class_names) -> np.ndarray:
+    """trainIds of the given class names; unknown names raise ValueError listing the valid ones."""
+    unknown = [c for c in class_names if c not in TRAIN_ID]
+    if unknown:
+        raise ValueError(f"unknown Cityscapes class(es) {unknown}; valid: {list(TRAIN_ID_NAMES)}")
+    return np.array([TRAIN_ID[c] for c in class_names], dtype=np.uint8)
+
+
+def label_ids_to_train_ids(labels: np.ndarray) -> np.ndarray:
+    """Map a Cityscapes label-id image (0..33) to trainIds (255 for ignored ids)."""
+    return LABEL_ID_TO_TRAIN_ID[labels]
+
+
+def dynamic_mask(train_ids: np.ndarray, class_names=DEFAULT_DYNAMIC_CLASSES,
+                 dilation: int = 0) -> np.ndarray:
+    """Boolean mask of pixels whose trainId is a dynamic class, grown by ``dilation`` pixels."""
+    mask = np.isin(train_ids, train_ids_of(class_names))
+    return dilate(mask, dilation)
+
+
+def dilate(mask: np.ndarray, pixels: int) -> np.ndarray:
+    """Grow a boolean mask by ``pixels`` (disc structuring element); 0 leaves it unchanged."""
+    if pixels < 0:
+        raise ValueError(f"dilation must be >= 0 pixels, got {pixels}")
+    if pixels == 0 or not mask.any():
+        return mask.astype(bool)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * pixels + 1, 2 * pixels + 1))
+    return cv2.dilate(mask.astype(np.uint8), kernel) > 0

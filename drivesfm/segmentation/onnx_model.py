@@ -1,0 +1,400 @@
+"""Cityscapes semantic segmentation with an ONNX network run by onnxruntime.
+
+The network is described by configuration (:data:`default_conf`), not code: its
+file, input/output names, input size, preprocessing, output kind and label set.
+Everything that can be checked is checked in :class:`OnnxSegmenter.__init__`,
+before any frame is processed; each error names the model file and the problem.
+
+The segmenter maps an image (H×W grayscale or H×W×3 RGB, uint8, as returned by
+:func:`drivesfm.io.read_image`) to a uint8 Cityscapes trainId map of the same
+size (255 = void). Choosing the dynamic classes and dilating the mask is done by
+:func:`drivesfm.segmentation.classes.dynamic_mask`. See ``docs/segmentation.md``
+for the model contract.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+from typing import Any, Mapping
+
+import cv2
+import numpy as np
+
+from ..config import ConfigError, merge, to_dict
+from ..io import InputError
+from .classes import LABEL_ID_TO_TRAIN_ID, TRAIN_ID_NAMES, VOID
+
+log = logging.getLogger("drivesfm.segmentation")
+
+#: Defaults of the ONNX segmenter; user config is merged on top (unknown keys are errors).
+default_conf: dict[str, Any] = {
+    "path": None,            # model file (.onnx); relative paths are taken from the working directory
+    "sha256": None,          # expected SHA-256 of the file, or None to skip the check
+    "input_name": None,      # None = the model's first (non-initializer) input
+    "input_size": None,      # [W, H] to resize to; None = the model's fixed size, or per image if dynamic
+    "size_multiple": 1,      # dynamic dims: W and H must be multiples of this (image rounded to nearest)
+    "color": "rgb",          # channel order the network expects: rgb | bgr
+    "scale": 1.0 / 255.0,    # x = (pixel * scale - mean) / std, per channel
+    "mean": [0.485, 0.456, 0.406],
+    "std": [0.229, 0.224, 0.225],
+    "output": "logits",      # logits (N×C×H×W, argmax over C) | labels (N×H×W or N×1×H×W integer map)
+    "output_name": None,     # None = the model's first output
+    "label_set": "trainid",  # trainid (Cityscapes trainIds 0..18) | labelid (label ids 0..33 -> trainIds)
+    "num_classes": None,     # logits channels the model must have; None = 19 (trainid) or 34 (labelid)
+    "fuse_argmax": True,     # logits: append an ArgMax node to the graph (much faster than numpy)
+    "threads": 2,            # onnxruntime intra-op threads
+    "providers": "cpu",      # cpu | cuda (cuda falls back to cpu with a warning when unavailable)
+}
+
+_LABEL_SETS = {"trainid": len(TRAIN_ID_NAMES), "labelid": 34}
+_ONNX_FLOAT = 1  # onnx.TensorProto.FLOAT
+_ONNX_INT_TYPES = {2, 3, 4, 5, 6, 7, 12, 13}  # uint8 int8 uint16 int16 int32 int64 uint32 uint64
+_PROBE_SIZE = 64  # side of the zero image used to probe outputs whose shape is not declared
+
+
+def sha256_of(path: str | Path, chunk: int = 1 << 20) -> str:
+    """Hex SHA-256 of a file."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _dims(value_info) -> list[int | None] | None:
+    """Declared dims of a tensor (None for symbolic/unknown ones), or None if the rank is unknown."""
+    tensor_type = value_info.type.tensor_type
+    if not tensor_type.HasField("shape"):
+        return None
+    return [d.dim_value if d.HasField("dim_value") else None for d in tensor_type.shape.dim]
+
+
+def _nearest_multiple(x: int, n: int) -> int:
+    return max(n, int(x / n + 0.5) * n)  # halves round up
+
+
+class OnnxSegmenter:
+    """Cityscapes segmentation network in an ONNX file; ``seg(image)`` -> uint8 trainId map."""
+
+    default_conf = default_conf
+
+    def __init__(self, conf: Mapping[str, Any] | None = None):
+        self.conf = merge(default_conf, conf, where="segment.onnx")
+        c = self.conf
+        if c.path is None or str(c.path) == "":
+            raise ConfigError("segment.onnx.path: no model file given")
+        self.path = Path(str(c.path))
+        self._check_conf()
+        self._check_file()
+
+        import onnx
+
+        try:
+            model = onnx.load(str(self.path))
+        except Exception as err:  # noqa: BLE001 - any parse failure is a bad file
+            raise InputError(f"{self.path}: cannot load ONNX model ({type(err).__name__}: {err})") from None
+        self._inspect(model)
+        self._fused = False
+        if c.output == "logits" and c.fuse_argmax:
+            model = self._fuse_argmax(model)
+            self._fused = True
+        self.session = self._make_session(model)
+        if self._needs_probe:
+            self._probe()
+
+    # ------------------------------------------------------------------ validation
+    def _err(self, msg: str) -> ConfigError:
+        return ConfigError(f"{self.path}: {msg}")
+
+    def _check_conf(self) -> None:
+        c = self.conf
+        if c.color not in ("rgb", "bgr"):
+            raise ConfigError(f"segment.onnx.color must be 'rgb' or 'bgr', got {c.color!r}")
+        if c.output not in ("logits", "labels"):
+            raise ConfigError(f"segment.onnx.output must be 'logits' or 'labels', got {c.output!r}")
+        if c.label_set not in _LABEL_SETS:
+            raise ConfigError(f"segment.onnx.label_set must be one of {list(_LABEL_SETS)}, "
+                              f"got {c.label_set!r}")
+        if str(c.providers).lower() not in ("cpu", "cuda"):
+            raise ConfigError(f"segment.onnx.providers must be 'cpu' or 'cuda', got {c.providers!r}")
+        if not isinstance(c.threads, int) or c.threads < 0:
+            raise ConfigError(f"segment.onnx.threads must be an integer >= 0 (0 = all cores), "
+                              f"got {c.threads!r}")
+        if not isinstance(c.size_multiple, int) or c.size_multiple < 1:
+            raise ConfigError(f"segment.onnx.size_multiple must be an integer >= 1, got {c.size_multiple!r}")
+        if c.input_size is not None:
+            size = list(c.input_size)
+            if len(size) != 2 or not all(isinstance(v, int) and v > 0 for v in size):
+                raise ConfigError(f"segment.onnx.input_size must be [W, H] with positive integers, "
+                                  f"got {size}")
+        for key in ("mean", "std"):
+            vals = list(c[key])
+            if len(vals) not in (1, 3) or not all(isinstance(v, (int, float)) for v in vals):
+                raise ConfigError(f"segment.onnx.{key} must be 1 or 3 numbers, got {vals}")
+        if any(float(v) == 0.0 for v in c.std):
+            raise ConfigError(f"segment.onnx.std must not contain 0, got {list(c.std)}")
+        if not isinstance(c.scale, (int, float)) or float(c.scale) == 0.0:
+            raise ConfigError(f"segment.onnx.scale must be a non-zero number, got {c.scale!r}")
+        minimum = _LABEL_SETS[c.label_set]
+        self.num_classes = minimum if c.num_classes is None else c.num_classes
+        if not isinstance(self.num_classes, int) or self.num_classes < minimum:
+            raise ConfigError(f"segment.onnx.num_classes must be an integer >= {minimum} for "
+                              f"label_set {c.label_set!r} (channels beyond are void), "
+                              f"got {c.num_classes!r}")
+        # x = pixel * gain + offset, with gain = scale / std and offset = -mean / std
+        std = np.broadcast_to(np.asarray(c.std, dtype=np.float64), 3)
+        mean = np.broadcast_to(np.asarray(c.mean, dtype=np.float64), 3)
+        self._gain = (float(c.scale) / std).astype(np.float32)
+        self._offset = (-mean / std).astype(np.float32)
+        # source channel (of an RGB image) for each network input channel
+        self._channel_order = (0, 1, 2) if c.color == "rgb" else (2, 1, 0)
+
+    def _check_file(self) -> None:
+        if not self.path.is_file():
+            raise InputError(f"{self.path}: ONNX model file not found (segment.onnx.path, "
+                             f"relative to {Path.cwd()})")
+        expected = self.conf.sha256
+        if expected is not None and str(expected).strip():
+            expected = str(expected).strip().lower()
+            actual = sha256_of(self.path)
+            if actual != expected:
+                raise InputError(f"{self.path}: SHA-256 mismatch (expected {expected}, "
+                                 f"actual {actual}): wrong or corrupt model file")
+
+    def _inspect(self, model) -> None:
+        """Check the declared input and output against the configuration."""
+        c = self.conf
+        graph = model.graph
+        initializers = {t.name for t in graph.initializer}
+        inputs = [i for i in graph.input if i.name not in initializers]
+        outputs = list(graph.output)
+        if not inputs or not outputs:
+            raise InputError(f"{self.path}: model has no inputs or no outputs")
+        self.input_name = self._pick(inputs, c.input_name, "input")
+        self.output_name = self._pick(outputs, c.output_name, "output")
+        inp = next(i for i in inputs if i.name == self.input_name)
+        out = next(o for o in outputs if o.name == self.output_name)
+
+        # ---- input: float32 N×3×H×W, N = 1 or dynamic
+        elem = inp.type.tensor_type.elem_type
+        if elem != _ONNX_FLOAT:
+            raise InputError(f"{self.path}: input {self.input_name!r} must be float32, "
+                             f"model declares ONNX element type {elem}")
+        dims = _dims(inp)
+        if dims is None:
+            dims = [None, None, None, None]
+        if len(dims) != 4:
+            raise InputError(f"{self.path}: input {self.input_name!r} must be 4-D N×3×H×W, "
+                             f"model declares shape {dims}")
+        if dims[0] not in (None, 1):
+            raise InputError(f"{self.path}: input {self.input_name!r} has fixed batch size {dims[0]}, "
+                             f"expected 1 or dynamic")
+        if dims[1] not in (None, 3):
+            raise InputError(f"{self.path}: input {self.input_name!r} has {dims[1]} channels, "
+                             f"expected 3 (grayscale images are replicated to 3 channels)")
+        model_hw = (dims[2], dims[3])
+        self.model_input_hw = model_hw
+        n = c.size_multiple
+        if c.input_size is not None:
+            w, h = (int(v) for v in c.input_size)
+            for name, want, have in (("height", h, model_hw[0]), ("width", w, model_hw[1])):
+                if have is not None and have != want:
+                    raise self._err(f"configured input_size [W, H] = [{w}, {h}] but the model's "
+                                    f"input {self.input_name!r} has fixed {name} {have} "
+                                    f"(model input H×W = {_fmt_hw(model_hw)})")
+                if have is None and want % n:
+                    raise self._err(f"configured input_size [W, H] = [{w}, {h}]: {name} {want} is "
+                                    f"not a multiple of size_multiple = {n} (dynamic model input)")
+            self.fixed_hw: tuple[int | None, int | None] = (h, w)
+        else:
+            self.fixed_hw = model_hw
+
+        # ---- output
+        odims = _dims(out)
+        elem = out.type.tensor_type.elem_type
+        self._needs_probe = False
+        if c.output == "logits":
+            if elem != _ONNX_FLOAT and elem not in (10, 11):  # float16, double
+                raise InputError(f"{self.path}: logits output {self.output_name!r} must be floating "
+                                 f"point, model declares ONNX element type {elem}")
+        else:
+            if elem not in _ONNX_INT_TYPES and elem not in (_ONNX_FLOAT, 10, 11):
+                raise InputError(f"{self.path}: labels output {self.output_name!r} must be numeric, "
+                                 f"model declares ONNX element type {elem}")
+        if odims is None or (len(odims) == 4 and odims[1] is None):
+            self._needs_probe = True  # rank or channel count not declared: run a probe image
+        else:
+            self._check_output_shape(odims)
+
+    def _pick(self, tensors, name, what: str) -> str:
+        names = [t.name for t in tensors]
+        if name is None:
+            return names[0]
+        if name not in names:
+            raise self._err(f"{what}_name {name!r} is not a model {what}; model {what}s: {names}")
+        return str(name)
+
+    def _check_output_shape(self, shape) -> None:
+        """Check the output rank and channel count (declared or probed shape)."""
+        c = self.conf
+        shape = list(shape)
+        if c.output == "logits":
+            if len(shape) != 4:
+                raise InputError(f"{self.path}: logits output {self.output_name!r} must be 4-D "
+                                 f"N×C×H×W, model gives shape {shape}")
+            if shape[1] != self.num_classes:
+                raise self._err(f"logits output {self.output_name!r} has {shape[1]} channels but "
+                                f"label_set {c.label_set!r} with num_classes = {self.num_classes} "
+                                f"expects {self.num_classes} (set segment.onnx.num_classes if the "
+                                f"extra channels are void classes)")
+        else:
+            if len(shape) not in (3, 4) or (len(shape) == 4 and shape[1] != 1):
+                raise self._err(f"labels output {self.output_name!r} must be N×H×W or N×1×H×W, "
+                                f"model gives shape {shape} (is it logits? set output: logits)")
+
+    # ------------------------------------------------------------------ session
+    def _fuse_argmax(self, model):
+        """Make the graph output the argmax over channels (and the logits shape, for checks)."""
+        from onnx import helper
+
+        out = next(o for o in model.graph.output if o.name == self.output_name)
+        labels, shape = f"{self.output_name}__argmax", f"{self.output_name}__shape"
+        model.graph.node.extend([
+            helper.make_node("ArgMax", [self.output_name], [labels], axis=1, keepdims=0),
+            helper.make_node("Shape", [self.output_name], [shape]),
+        ])
+        odims = _dims(out) or [None] * 4
+        del model.graph.output[:]
+        model.graph.output.extend([
+            helper.make_tensor_value_info(labels, 7, [odims[0], odims[2], odims[3]]
+                                          if len(odims) == 4 else None),
+            helper.make_tensor_value_info(shape, 7, [4]),
+        ])
+        return model
+
+    def _make_session(self, model):
+        import onnxruntime as ort
+
+        c = self.conf
+        opts = ort.SessionOptions()
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.intra_op_num_threads = int(c.threads)
+        opts.inter_op_num_threads = 1
+        opts.log_severity_level = 3
+        available = ort.get_available_providers()
+        providers = ["CPUExecutionProvider"]
+        if str(c.providers).lower() == "cuda":
+            if "CUDAExecutionProvider" in available:
+                providers = ["CUDAExecutionProvider", "CPUExecutionProvider"]
+            else:
+                log.warning("%s: providers 'cuda' requested but onnxruntime has no "
+                            "CUDAExecutionProvider (available: %s); running on CPU",
+                            self.path, available)
+        try:
+            session = ort.InferenceSession(model.SerializeToString(), opts, providers=providers)
+        except Exception as err:  # noqa: BLE001 - invalid graph, unsupported op, ...
+            raise InputError(f"{self.path}: onnxruntime cannot load the model "
+                             f"({type(err).__name__}: {str(err).splitlines()[0]})") from None
+        self.providers = session.get_providers()
+        return session
+
+    def _probe(self) -> None:
+        """Run a zero image once to learn the output shape the model does not declare."""
+        h, w = self.model_hw_for(_PROBE_SIZE, _PROBE_SIZE)
+        x = np.zeros((1, 3, h, w), dtype=np.float32)
+        try:
+            outs = self.session.run(None, {self.input_name: x})
+        except Exception as err:  # noqa: BLE001
+            raise InputError(f"{self.path}: model fails on a {w}x{h} probe input "
+                             f"({type(err).__name__}: {str(err).splitlines()[0]})") from None
+        shape = outs[1].tolist() if self._fused else self._raw_output(outs).shape
+        self._check_output_shape(shape)
+
+    # ------------------------------------------------------------------ inference
+    def model_hw_for(self, height: int, width: int) -> tuple[int, int]:
+        """The network input (H, W) used for an image of the given size."""
+        n = self.conf.size_multiple
+        fh, fw = self.fixed_hw
+        return (fh if fh is not None else _nearest_multiple(height, n),
+                fw if fw is not None else _nearest_multiple(width, n))
+
+    def preprocess(self, image: np.ndarray) -> np.ndarray:
+        """Image (H×W, H×W×1 or H×W×3 RGB, uint8) -> network input (1×3×h×w float32)."""
+        image = np.asarray(image)
+        if image.dtype != np.uint8:
+            raise InputError(f"segmentation input must be a uint8 image, got dtype {image.dtype}")
+        if image.ndim == 3 and image.shape[2] == 1:
+            image = image[:, :, 0]
+        if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
+            raise InputError(f"segmentation input must be H×W grayscale or H×W×3 RGB, "
+                             f"got shape {image.shape}")
+        h, w = self.model_hw_for(*image.shape[:2])
+        if image.shape[:2] != (h, w):
+            image = cv2.resize(image, (w, h), interpolation=cv2.INTER_LINEAR)
+        x = np.empty((1, 3, h, w), dtype=np.float32)
+        for dst in range(3):
+            src = image if image.ndim == 2 else image[:, :, self._channel_order[dst]]
+            np.multiply(src, self._gain[dst], out=x[0, dst], dtype=np.float32)
+            x[0, dst] += self._offset[dst]
+        return x
+
+    def _raw_output(self, outs) -> np.ndarray:
+        names = [o.name for o in self.session.get_outputs()]
+        return outs[names.index(self.output_name)]
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """Network input -> h'×w' label map in the model's label set (int64, before mapping)."""
+        if self._fused:
+            labels, shape = self.session.run(None, {self.input_name: x})
+            if shape[1] != self.num_classes:
+                raise InputError(f"{self.path}: logits output {self.output_name!r} has {shape[1]} "
+                                 f"channels, expected num_classes = {self.num_classes}")
+            return labels[0]
+        out = self.session.run([self.output_name], {self.input_name: x})[0]
+        if self.conf.output == "logits":
+            if out.ndim != 4 or out.shape[1] != self.num_classes:
+                raise InputError(f"{self.path}: logits output {self.output_name!r} has shape "
+                                 f"{out.shape}, expected N×{self.num_classes}×H×W")
+            return out[0].argmax(axis=0)
+        out = out[0, 0] if out.ndim == 4 else out[0]
+        if out.dtype.kind == "f":
+            out = np.rint(out)
+        return out
+
+    def to_train_ids(self, labels: np.ndarray) -> np.ndarray:
+        """Model labels (trainIds or label ids) -> uint8 trainIds, 255 for void/out of range."""
+        labels = np.asarray(labels)
+        if self.conf.label_set == "trainid":
+            valid = (labels >= 0) & (labels < len(TRAIN_ID_NAMES))  # extra channels are void
+            return np.where(valid, labels, VOID).astype(np.uint8)
+        valid = (labels >= 0) & (labels < VOID)  # label ids; 255 and out of range are void
+        return LABEL_ID_TO_TRAIN_ID[np.where(valid, labels, VOID).astype(np.uint8)]
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        """Segment one image: uint8 trainId map (H×W, 255 = void) at the image's size."""
+        image = np.asarray(image)
+        height, width = image.shape[:2]
+        train_ids = self.to_train_ids(self.predict(self.preprocess(image)))
+        if train_ids.shape != (height, width):
+            train_ids = resize_nearest(train_ids, height, width)
+        return train_ids
+
+    def describe(self) -> dict:
+        """Resolved configuration and what was found in the model (for stage logs/artifacts)."""
+        return {**to_dict(self.conf), "input_name": self.input_name, "output_name": self.output_name,
+                "model_input_hw": list(self.model_input_hw), "active_providers": self.providers}
+
+
+def resize_nearest(labels: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Nearest-neighbour resize with pixel-centre alignment: dst (y, x) takes src
+    (floor((y + 0.5) * h / height), floor((x + 0.5) * w / width)). Label values are never mixed."""
+    h, w = labels.shape[:2]
+    ys = np.minimum(((np.arange(height) + 0.5) * (h / height)).astype(np.intp), h - 1)
+    xs = np.minimum(((np.arange(width) + 0.5) * (w / width)).astype(np.intp), w - 1)
+    return labels[ys[:, None], xs[None, :]]
+
+
+def _fmt_hw(hw) -> str:
+    return "×".join("?" if d is None else str(d) for d in hw)

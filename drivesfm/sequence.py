@@ -1,0 +1,135 @@
+"""The one on-disk layout that every dataset is materialised into (``data/sequence``).
+
+::
+
+    data/sequence/
+      frames.txt      image names in temporal order, one per line
+      images/<name>   8-bit PNG (grayscale or RGB)
+      labels/<name>   optional, uint8 Cityscapes trainIds (255 = void/unlabelled)
+      camera.json     {"model": "PINHOLE", "width", "height", "params": [fx, fy, cx, cy]}
+      poses.txt       ground truth, "<name> r11 r12 r13 tx r21 r22 r23 ty r31 r32 r33 tz"
+                      (camera-to-world, KITTI row-major 3x4); frames without a pose are absent
+      summary.json    dataset name, source, frame count, stage wall time
+
+Names are zero-padded frame numbers, so lexical order is temporal order.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .io import InputError, read_json, write_json
+
+
+@dataclass
+class Camera:
+    """A pinhole camera: the only model the driving datasets here need (rectified images)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
+
+    def to_dict(self) -> dict:
+        return {"model": "PINHOLE", "width": self.width, "height": self.height,
+                "params": [self.fx, self.fy, self.cx, self.cy]}
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "camera") -> "Camera":
+        if d.get("model") != "PINHOLE" or len(d.get("params", [])) != 4:
+            raise InputError(f"{where}: expected a PINHOLE camera with 4 params, got {d}")
+        fx, fy, cx, cy = (float(p) for p in d["params"])
+        return cls(int(d["width"]), int(d["height"]), fx, fy, cx, cy)
+
+    def scaled(self, width: int, height: int) -> "Camera":
+        sx, sy = width / self.width, height / self.height
+        return Camera(width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy)
+
+
+@dataclass
+class Sequence:
+    """A materialised sequence: ordered frame names, camera, ground-truth poses."""
+
+    root: Path
+    names: list[str]
+    camera: Camera
+    poses: dict[str, np.ndarray] = field(default_factory=dict)  # name -> 4x4 cam-to-world
+
+    @property
+    def images_dir(self) -> Path:
+        return self.root / "images"
+
+    @property
+    def labels_dir(self) -> Path:
+        return self.root / "labels"
+
+    @property
+    def has_labels(self) -> bool:
+        return self.labels_dir.is_dir()
+
+    def image_path(self, name: str) -> Path:
+        return self.images_dir / name
+
+    def label_path(self, name: str) -> Path:
+        return self.labels_dir / name
+
+    @classmethod
+    def load(cls, root: str | Path) -> "Sequence":
+        root = Path(root)
+        frames = root / "frames.txt"
+        if not frames.is_file():
+            raise InputError(f"{frames}: frame list not found (did the download stage run?)")
+        names = [ln.strip() for ln in frames.read_text().splitlines() if ln.strip()]
+        if not names:
+            raise InputError(f"{frames}: no frames listed")
+        camera = Camera.from_dict(read_json(root / "camera.json"), where=str(root / "camera.json"))
+        poses_path = root / "poses.txt"
+        poses = read_poses(poses_path) if poses_path.is_file() else {}
+        return cls(root, names, camera, poses)
+
+
+def read_poses(path: str | Path) -> dict[str, np.ndarray]:
+    """Read ``<name> + 12 numbers`` lines into 4x4 camera-to-world matrices."""
+    path = Path(path)
+    poses: dict[str, np.ndarray] = {}
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        parts = line.split()
+        if not parts:
+            continue
+        if len(parts) != 13:
+            raise InputError(f"{path}:{lineno}: expected a name and 12 numbers, got {len(parts)} fields")
+        try:
+            vals = np.array([float(v) for v in parts[1:]])
+        except ValueError:
+            raise InputError(f"{path}:{lineno}: non-numeric pose value") from None
+        T = np.eye(4)
+        T[:3, :4] = vals.reshape(3, 4)
+        poses[parts[0]] = T
+    return poses
+
+
+def write_poses(path: str | Path, poses: dict[str, np.ndarray]) -> None:
+    """Write poses in the ``<name> + 12 numbers`` format (not atomic: use inside an atomic dir)."""
+    lines = []
+    for name, T in poses.items():
+        vals = " ".join(f"{v:.9g}" for v in np.asarray(T)[:3, :4].reshape(-1))
+        lines.append(f"{name} {vals}")
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def write_sequence_meta(root: str | Path, names: list[str], camera: Camera,
+                        poses: dict[str, np.ndarray], summary: dict) -> None:
+    """Write frames.txt, camera.json, poses.txt and summary.json into ``root``."""
+    root = Path(root)
+    (root / "frames.txt").write_text("\n".join(names) + "\n")
+    write_json(root / "camera.json", camera.to_dict())
+    write_poses(root / "poses.txt", poses)
+    write_json(root / "summary.json", summary)

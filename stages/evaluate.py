@@ -1,0 +1,57 @@
+"""Stage ``evaluate@<variant>``: Sim(3)-aligned ATE and RPE with evo.
+
+Writes the DVC metrics file ``metrics/<variant>.json`` and ``eval/<variant>/``
+(``trajectory.txt``: aligned estimate in the poses.txt format, ``frames.csv``:
+per-frame errors). Params: ``evaluation``.
+"""
+from pathlib import Path
+
+import pandas as pd
+
+from drivesfm import evaluation, mapping
+from drivesfm.io import atomic_path, read_json, write_json
+from drivesfm.sequence import Sequence, write_poses
+from drivesfm.stage import run, variant_arg
+
+
+def load_estimate(model_dir: Path) -> dict:
+    import pycolmap
+
+    sparse = model_dir / "sparse"
+    if not sparse.is_dir():
+        return {}
+    return mapping.camera_poses(pycolmap.Reconstruction(str(sparse)))
+
+
+def main(params, args):
+    name, variant = variant_arg(params, args)
+    sequence = Sequence.load("data/sequence")
+    model_dir = Path("models") / name
+    model = read_json(model_dir / "summary.json")
+    pairs_summary = read_json(Path("pairs") / name / "summary.json")
+    result = evaluation.evaluate_trajectory(sequence.names, sequence.poses, load_estimate(model_dir),
+                                            params.evaluation)
+    times = model["stage_times"]
+    metrics = {
+        "variant": name, "label": variant.label,
+        "ate_rmse_m": result["ate"]["rmse"], "ate_mean_m": result["ate"]["mean"],
+        "ate_median_m": result["ate"]["median"], "ate_max_m": result["ate"]["max"],
+        "rpe_trans_rmse_m": result["rpe_translation"]["rmse"],
+        "rpe_trans_mean_m": result["rpe_translation"]["mean"],
+        "scale": result["scale"],
+        "num_frames": result["num_frames"], "num_registered": result["num_registered"],
+        "num_with_gt": result["num_with_gt"], "num_evaluated": result["num_evaluated"],
+        "registered_ratio": result["registered_ratio"],
+        "num_models": model["num_models"], "num_pairs": pairs_summary["num_pairs"],
+        "time_min": sum(times.values()) / 60.0,
+        "stage_times_s": times,
+    }
+    with atomic_path(Path("eval") / name, is_dir=True) as tmp:
+        write_poses(tmp / "trajectory.txt", result["aligned"])
+        pd.DataFrame(result["frames"], columns=["name", "ate_m", "rpe_m"]).to_csv(
+            tmp / "frames.csv", index=False)
+    write_json(Path("metrics") / f"{name}.json", metrics)
+
+
+if __name__ == "__main__":
+    run(main)

@@ -1,0 +1,96 @@
+"""Stage ``report``: ``reports/report.md`` and ``reports/figures/`` from all variants' results.
+
+Params: ``variants``, ``report``, ``dataset`` (for published reference values).
+"""
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from drivesfm import datasets, features, report
+from drivesfm.io import atomic_path, read_image, read_json, remove_output
+from drivesfm.sequence import Sequence, read_poses
+from drivesfm.stage import run
+
+OUT_MD = Path("reports/report.md")
+OUT_FIG = Path("reports/figures")
+
+
+def masking_figure(path: Path, sequence: Sequence, num_frames: int = 3) -> str | None:
+    """Kept and dropped keypoints on the frames (one per part of the sequence) with most drops."""
+    summary_path = Path("features/static/summary.json")
+    if not summary_path.is_file():
+        return None
+    dropped = read_json(summary_path)["dropped_per_frame"]
+    chosen = [max(part, key=lambda n: dropped[n])
+              for part in np.array_split(np.array(sequence.names), num_frames) if len(part)]
+    feats = features.read_features("features/all/features.h5", chosen)
+    images, masks, kept, gone, titles = [], [], [], [], []
+    for name in chosen:
+        mask = read_image(Path("data/masks") / name) > 127
+        hit = features.on_mask(feats[name]["keypoints"], mask)
+        images.append(read_image(sequence.image_path(name), grayscale=False))
+        masks.append(mask)
+        kept.append(feats[name]["keypoints"][~hit])
+        gone.append(feats[name]["keypoints"][hit])
+        titles.append(f"{name}: {int(hit.sum())} of {len(hit)} keypoints dropped "
+                      f"({100 * mask.mean():.1f} % of the image masked)")
+    report.plot_masking(path, images, masks, kept, gone, titles)
+    return path.name
+
+
+def main(params, args):
+    sequence = Sequence.load("data/sequence")
+    variants = list(params.variants)
+    metrics = [read_json(Path("metrics") / f"{v}.json") for v in variants]
+    labels = {v: params.variants[v].label for v in variants}
+    aligned = {v: read_poses(Path("eval") / v / "trajectory.txt") for v in variants}
+    frames = {v: pd.read_csv(Path("eval") / v / "frames.csv") for v in variants}
+    data_summary = read_json("data/sequence/summary.json")
+    remove_output(OUT_MD)
+    with atomic_path(OUT_FIG, is_dir=True) as fig_dir:
+        report.plot_trajectories(fig_dir / "trajectories.png", sequence.poses, aligned, labels)
+        report.plot_frame_errors(fig_dir / "frame_errors.png", frames, sequence.names, labels)
+        mask_fig = masking_figure(fig_dir / "masking.png", sequence)
+    lines = [f"# {params.report.title}", "",
+             f"Dataset: **{params.dataset.name}**, {len(sequence.names)} frames "
+             f"({data_summary.get('num_frames_with_pose', len(sequence.poses))} with ground truth).",
+             "ATE is the RMSE of camera positions after Sim(3) (Umeyama) alignment, over the "
+             "registered frames that have ground truth; Time counts every stage a variant needs "
+             "(segmentation, extraction, pairing, matching, mapping), shared ones included.", "",
+             report.markdown_table(report.table_rows(metrics)), ""]
+    reference = getattr(datasets.dataset_module(params.dataset.name), "reference_results", None)
+    ref = reference(params.dataset) if reference else None
+    if ref:
+        lines += ["Published reference values (not produced by this run):", "",
+                  "| Method | ATE (m) | Time (min) |", "|---|---|---|"]
+        lines += [f"| {labels.get(k, k)} (reference) | {v['ate_m']} | {v['time_min']} |"
+                  for k, v in ref["rows"].items()]
+        lines.append("")
+    lines += ["## Details", "", "| Variant | ATE mean / median / max (m) | RPE trans. RMSE (m) | Scale | "
+              "Models | Stage times (s) |", "|---|---|---|---|---|---|"]
+    for m in metrics:
+        times = ", ".join(f"{k} {v:.1f}" for k, v in m["stage_times_s"].items())
+        lines.append(f"| {m['label']} | {report.fmt(m['ate_mean_m'])} / {report.fmt(m['ate_median_m'])} / "
+                     f"{report.fmt(m['ate_max_m'])} | {report.fmt(m['rpe_trans_rmse_m'])} | "
+                     f"{report.fmt(m['scale'])} | {m['num_models']} | {times} |")
+    lines += ["", "## Trajectories (top view)", "", "![trajectories](figures/trajectories.png)", "",
+              "## Per-frame errors", "", "![frame errors](figures/frame_errors.png)", ""]
+    if mask_fig:
+        backend = read_json("data/masks/summary.json")["backend"]
+        lines += ["## Semantic masking", "",
+                  f"Masks from the **{backend['backend']}** backend"
+                  + (f" (model `{backend.get('path')}`)" if backend["backend"] == "onnx" else "")
+                  + "; green: kept keypoints, red: dropped.", "", f"![masking](figures/{mask_fig})", ""]
+    lines += ["## Provenance", "", "| Package | Version |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in report.versions().items()]
+    lines += ["", "<details><summary>params.yaml</summary>", "", "```yaml",
+              yaml.safe_dump(yaml.safe_load(Path("params.yaml").read_text()), sort_keys=False).rstrip(),
+              "```", "", "</details>", ""]
+    with atomic_path(OUT_MD) as tmp:
+        tmp.write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    run(main)

@@ -1,0 +1,64 @@
+from pathlib import Path
+
+import pytest
+import yaml
+
+from drivesfm import features, mapping, matching, pairs
+from drivesfm.config import ConfigError, compose_yaml, merge
+
+REPO = Path(__file__).resolve().parents[1]
+CONF = REPO / "conf"
+
+
+def compose(*overrides):
+    return yaml.safe_load(compose_yaml(list(overrides), config_dir=CONF))
+
+
+def test_params_yaml_is_the_composition_of_conf():
+    """dvc repro reads params.yaml as committed; it must equal what dvc exp run would write."""
+    assert (REPO / "params.yaml").read_text() == compose_yaml(config_dir=CONF), \
+        "params.yaml is out of sync with conf/: run `make params`"
+
+
+def test_one_window_key_drives_every_windowed_variant():
+    cfg = compose("temporal.k=7")
+    windowed = [v for v in cfg["variants"].values() if v["pairs"]["method"] == "window"]
+    assert len(windowed) == 2 and all(v["pairs"]["k"] == 7 for v in windowed)
+    assert cfg["variants"]["baseline"]["pairs"] == {"method": "exhaustive", "k": None}
+
+
+def test_default_ablation_has_the_three_variants():
+    cfg = compose()
+    assert list(cfg["variants"]) == ["baseline", "temporal", "semantic"]
+    assert cfg["variants"]["semantic"]["keypoints"] == "static"
+    assert cfg["dataset"]["name"] == "synthetic" and cfg["segment"]["backend"] == "labels"
+
+
+@pytest.mark.parametrize("dataset", ["kitti_odometry", "kitti360"])
+def test_real_datasets_default_to_the_onnx_network(dataset):
+    cfg = compose(f"dataset={dataset}")
+    assert cfg["segment"]["backend"] == "onnx"
+    assert compose(f"dataset={dataset}", "segment=labels")["segment"]["backend"] == "labels"
+
+
+def test_variant_can_be_removed_from_a_sweep():
+    assert list(compose("~variants.baseline")["variants"]) == ["temporal", "semantic"]
+
+
+@pytest.mark.parametrize("module,group", [(features, "features"), (matching, "matching"),
+                                          (mapping, "mapper")])
+def test_conf_groups_match_code_defaults(module, group):
+    """Presets may only set keys the code knows; the default preset restates the code defaults."""
+    cfg = compose()[group]
+    merged = merge(module.default_conf, cfg, where=group)
+    assert set(cfg) == set(module.default_conf)
+    assert merged is not None
+
+
+def test_unknown_key_is_an_error_naming_it():
+    with pytest.raises(ConfigError, match="max_num_feature"):
+        merge(features.default_conf, {"max_num_feature": 10}, where="features")
+    with pytest.raises(ConfigError, match="verification"):
+        merge(matching.default_conf, {"verification": {"max_eror": 1}}, where="matching")
+    with pytest.raises(ConfigError):
+        pairs.make_pairs(["a", "b"], {"metod": "window"})

@@ -1,0 +1,367 @@
+"""ONNX segmentation backend: preprocessing, outputs, label sets, sizes, validation, real model.
+
+Tiny models are built with ``onnx.helper``: their outputs are known functions of the
+preprocessed input (they invert the configured normalisation), so the label maps the
+segmenter returns can be checked exactly.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+onnx = pytest.importorskip("onnx")
+ort = pytest.importorskip("onnxruntime")
+from onnx import TensorProto, helper, numpy_helper  # noqa: E402
+
+from drivesfm.config import ConfigError  # noqa: E402
+from drivesfm.io import InputError  # noqa: E402
+from drivesfm.segmentation import classes  # noqa: E402
+from drivesfm.segmentation.onnx_model import OnnxSegmenter, default_conf  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO / ".." / "shared"
+ESPNET = SHARED / "models" / "espnetv2_s2.0_city1024x512w_1216x352.onnx"
+FRAME = SHARED / "data" / "kitti_odometry" / "sequences" / "06" / "image_0" / "000025.png"
+
+MEAN = [0.485, 0.456, 0.406]
+STD = [0.229, 0.224, 0.225]
+SCALE = 1 / 255
+
+
+# ----------------------------------------------------------------------------- model builders
+def _save(path: Path, nodes, inputs, outputs, initializers=()) -> Path:
+    graph = helper.make_graph(nodes, "test", inputs, outputs, initializer=list(initializers))
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return path
+
+
+def _init(name, array):
+    return numpy_helper.from_array(np.asarray(array, dtype=np.float32), name)
+
+
+def labels_model(path, channel=0, in_shape=(1, 3, 4, 8), rank=4, dtype=TensorProto.INT64,
+                 mean=MEAN, std=STD, scale=SCALE):
+    """labels = round(pixel value of input channel ``channel``): inverts the normalisation."""
+    w = np.zeros((1, 3, 1, 1))
+    w[0, channel] = std[channel] / scale
+    b = [mean[channel] / scale]
+    n, _, h, wd = in_shape
+    nodes = [helper.make_node("Conv", ["image", "w", "b"], ["v"]),
+             helper.make_node("Round", ["v"], ["r"])]
+    if rank == 3:
+        nodes += [helper.make_node("Squeeze", ["r", "axes"], ["s"]),
+                  helper.make_node("Cast", ["s"], ["labels"], to=dtype)]
+        out_shape = [n, h, wd]
+        inits = [_init("w", w), _init("b", b), numpy_helper.from_array(np.array([1], np.int64), "axes")]
+    else:
+        nodes += [helper.make_node("Cast", ["r"], ["labels"], to=dtype)]
+        out_shape = [n, 1, h, wd]
+        inits = [_init("w", w), _init("b", b)]
+    return _save(path, nodes, [helper.make_tensor_value_info("image", TensorProto.FLOAT, in_shape)],
+                 [helper.make_tensor_value_info("labels", dtype, out_shape)], inits)
+
+
+def logits_model(path, channels, channel=0, in_shape=(1, 3, 4, 8), out_channels_dim=None):
+    """logits_k = k*v - k^2/2 with v the pixel value of ``channel``: argmax = round(v) in [0, K-1]."""
+    k = np.arange(channels, dtype=np.float64)
+    w = np.zeros((channels, 3, 1, 1))
+    w[:, channel, 0, 0] = k * STD[channel] / SCALE
+    b = k * MEAN[channel] / SCALE - k * k / 2
+    n, _, h, wd = in_shape
+    cdim = channels if out_channels_dim is None else out_channels_dim
+    return _save(path, [helper.make_node("Conv", ["image", "w", "b"], ["logits"])],
+                 [helper.make_tensor_value_info("image", TensorProto.FLOAT, in_shape)],
+                 [helper.make_tensor_value_info("logits", TensorProto.FLOAT, [n, cdim, h, wd])],
+                 [_init("w", w), _init("b", b)])
+
+
+def pattern_model(path, pattern, in_shape=(1, 3, 4, 6)):
+    """Outputs a fixed label map (1×h×w int64) whatever the input."""
+    pattern = np.asarray(pattern, dtype=np.int64)[None]
+    nodes = [helper.make_node("ReduceMax", ["image"], ["m"], keepdims=0),
+             helper.make_node("Mul", ["m", "zero"], ["z"]),
+             helper.make_node("Cast", ["z"], ["zi"], to=TensorProto.INT64),
+             helper.make_node("Add", ["pattern", "zi"], ["labels"])]
+    inits = [_init("zero", 0.0), numpy_helper.from_array(pattern, "pattern")]
+    return _save(path, nodes, [helper.make_tensor_value_info("image", TensorProto.FLOAT, in_shape)],
+                 [helper.make_tensor_value_info("labels", TensorProto.INT64, list(pattern.shape))],
+                 inits)
+
+
+def conf(path, **kw):
+    return {"path": str(path), **kw}
+
+
+def rgb(h, w, r, g, b):
+    img = np.empty((h, w, 3), np.uint8)
+    img[..., 0], img[..., 1], img[..., 2] = r, g, b
+    return img
+
+
+# ----------------------------------------------------------------------------- preprocessing
+def test_preprocess_values_rgb_bgr_gray(tmp_path):
+    path = labels_model(tmp_path / "m.onnx", in_shape=(1, 3, 3, 4))
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (3, 4, 3), dtype=np.uint8)
+    ref = (img.astype(np.float64) * SCALE - np.array(MEAN)) / np.array(STD)  # H×W×3
+    x = OnnxSegmenter(conf(path, output="labels")).preprocess(img)
+    assert x.shape == (1, 3, 3, 4) and x.dtype == np.float32 and x.flags.c_contiguous
+    np.testing.assert_allclose(x[0], ref.transpose(2, 0, 1), rtol=0, atol=2e-6)
+
+    x = OnnxSegmenter(conf(path, output="labels", color="bgr")).preprocess(img)
+    ref_bgr = (img[..., ::-1].astype(np.float64) * SCALE - np.array(MEAN)) / np.array(STD)
+    np.testing.assert_allclose(x[0], ref_bgr.transpose(2, 0, 1), rtol=0, atol=2e-6)
+
+    gray = img[..., 1]
+    x = OnnxSegmenter(conf(path, output="labels", scale=0.5, mean=[1.0, 2.0, 3.0], std=[2.0, 4.0, 8.0])).preprocess(gray)
+    for c, (m, s) in enumerate([(1, 2), (2, 4), (3, 8)]):
+        np.testing.assert_allclose(x[0, c], (gray * 0.5 - m) / s, rtol=0, atol=1e-6)
+    # H×W×1 is grayscale too
+    seg = OnnxSegmenter(conf(path, output="labels", scale=0.5, mean=[1.0, 2.0, 3.0], std=[2.0, 4.0, 8.0]))
+    np.testing.assert_array_equal(seg.preprocess(gray[..., None]), x)
+
+
+def test_colour_order_and_normalisation_end_to_end(tmp_path):
+    img = rgb(4, 8, 5, 7, 9)  # pole, traffic sign, vegetation
+    for channel, color, expected in [(0, "rgb", 5), (2, "rgb", 9), (0, "bgr", 9), (1, "bgr", 7)]:
+        seg = OnnxSegmenter(conf(labels_model(tmp_path / f"m{channel}.onnx", channel=channel),
+                                 color=color, output="labels"))
+        out = seg(img)
+        assert out.dtype == np.uint8 and out.shape == (4, 8)
+        assert (out == expected).all(), (channel, color, np.unique(out))
+    # a different normalisation in the config than the model inverts gives other labels
+    seg = OnnxSegmenter(conf(tmp_path / "m0.onnx", output="labels", mean=[0, 0, 0], std=[1, 1, 1]))
+    assert not (seg(img) == 5).any()
+    # grayscale is replicated: every channel sees the gray value
+    gray = np.full((4, 8), 13, np.uint8)
+    for channel in (0, 2):
+        seg = OnnxSegmenter(conf(tmp_path / f"m{channel}.onnx", output="labels"))
+        assert (seg(gray) == 13).all()
+
+
+# ----------------------------------------------------------------------------- outputs and label sets
+def test_logits_trainid_with_void_channel(tmp_path):
+    path = logits_model(tmp_path / "l.onnx", channels=20)
+    values = np.array([[0, 11, 13, 18, 19, 200, 255, 5]], np.uint8).repeat(4, axis=0)
+    expected = np.array([[0, 11, 13, 18, 255, 255, 255, 5]], np.uint8).repeat(4, axis=0)
+    for fuse in (True, False):
+        seg = OnnxSegmenter(conf(path, num_classes=20, fuse_argmax=fuse))
+        np.testing.assert_array_equal(seg(values), expected)
+
+
+def test_logits_labelid_mapped_to_train_ids(tmp_path):
+    path = logits_model(tmp_path / "l.onnx", channels=34)
+    values = np.array([[0, 6, 7, 8, 24, 26, 33, 60]], np.uint8).repeat(4, axis=0)
+    expected = np.array([[255, 255, 0, 1, 11, 13, 18, 18]], np.uint8).repeat(4, axis=0)  # 60 -> ch 33
+    for fuse in (True, False):
+        seg = OnnxSegmenter(conf(path, label_set="labelid", fuse_argmax=fuse))
+        np.testing.assert_array_equal(seg(values), expected)
+
+
+@pytest.mark.parametrize("rank,dtype", [(4, TensorProto.INT64), (3, TensorProto.INT64),
+                                        (3, TensorProto.INT32), (4, TensorProto.UINT8)])
+def test_labels_output_both_label_sets(tmp_path, rank, dtype):
+    path = labels_model(tmp_path / "m.onnx", rank=rank, dtype=dtype)
+    values = np.array([[0, 7, 11, 13, 19, 26, 33, 40]], np.uint8).repeat(4, axis=0)
+    train = OnnxSegmenter(conf(path, output="labels", label_set="trainid"))(values)
+    np.testing.assert_array_equal(train[0], [0, 7, 11, 13, 255, 255, 255, 255])
+    label = OnnxSegmenter(conf(path, output="labels", label_set="labelid"))(values)
+    np.testing.assert_array_equal(label[0], [255, 0, 2, 4, 6, 13, 18, 255])  # 19 = traffic light
+
+
+# ----------------------------------------------------------------------------- sizes
+def test_fixed_size_resize_and_nearest_back(tmp_path):
+    # 2x2 blocks: bilinear 2x downscale is exact, nearest 2x upscale repeats each label
+    small = np.array([[0, 11, 13, 2], [8, 10, 12, 18]], np.uint8)
+    img = small.repeat(2, 0).repeat(2, 1)  # 4×8 -> model 2×4
+    path = labels_model(tmp_path / "m.onnx", in_shape=(1, 3, 2, 4))
+    seg = OnnxSegmenter(conf(path, output="labels"))
+    assert seg.model_hw_for(4, 8) == (2, 4)
+    np.testing.assert_array_equal(seg(img), img)
+    # the configured size may repeat the model's fixed one
+    np.testing.assert_array_equal(OnnxSegmenter(conf(path, output="labels", input_size=[4, 2]))(img), img)
+
+
+def test_labels_resized_back_with_nearest_neighbour(tmp_path):
+    pattern = np.arange(24).reshape(4, 6) % 19
+    seg = OnnxSegmenter(conf(pattern_model(tmp_path / "p.onnx", pattern), output="labels"))
+    for h, w in [(7, 11), (4, 6), (13, 5), (2, 3)]:
+        out = seg(np.zeros((h, w), np.uint8))
+        ys = np.minimum(((np.arange(h) + 0.5) * 4 / h).astype(int), 3)  # pixel-centre sampling
+        xs = np.minimum(((np.arange(w) + 0.5) * 6 / w).astype(int), 5)
+        np.testing.assert_array_equal(out, pattern[ys][:, xs].astype(np.uint8))
+
+
+def test_dynamic_size_rounded_to_multiple(tmp_path):
+    path = labels_model(tmp_path / "d.onnx", in_shape=("N", 3, "H", "W"))
+    seg = OnnxSegmenter(conf(path, output="labels", size_multiple=8))
+    assert seg.model_hw_for(21, 30) == (24, 32)
+    assert seg.model_hw_for(3, 100) == (8, 104)
+    assert seg.preprocess(np.zeros((21, 30), np.uint8)).shape == (1, 3, 24, 32)
+    img = np.zeros((24, 32), np.uint8)
+    img[:, 16:] = 13
+    np.testing.assert_array_equal(seg(img), img)  # exact multiple: no resize at all
+    out = seg(rgb(21, 30, 11, 0, 0))
+    assert out.shape == (21, 30) and (out == 11).all()
+    # a configured size on a dynamic model must respect the multiple
+    seg = OnnxSegmenter(conf(path, output="labels", size_multiple=8, input_size=[40, 16]))
+    assert seg.preprocess(np.zeros((21, 30), np.uint8)).shape == (1, 3, 16, 40)
+    assert seg(np.full((21, 30), 13, np.uint8)).shape == (21, 30)
+
+
+def test_dynamic_mask_dilation_end_to_end(tmp_path):
+    seg = OnnxSegmenter(conf(labels_model(tmp_path / "d.onnx", in_shape=(1, 3, "H", "W")),
+                             output="labels"))
+    img = np.zeros((9, 9), np.uint8)  # road
+    img[4, 4] = 13  # car
+    img[0, 8] = 11  # person
+    img[8, 0] = 10  # sky
+    labels = seg(img)
+    np.testing.assert_array_equal(labels, img)
+    mask = classes.dynamic_mask(labels, classes.DEFAULT_DYNAMIC_CLASSES, 0)
+    assert mask.dtype == bool and mask.sum() == 2 and mask[4, 4] and mask[0, 8]
+    mask = classes.dynamic_mask(labels, classes.DEFAULT_DYNAMIC_CLASSES, 1)
+    expected = np.zeros((9, 9), bool)
+    expected[3:6, 4] = expected[4, 3:6] = True  # 3x3 disc = cross
+    expected[0, 7:9] = expected[0:2, 8] = True
+    np.testing.assert_array_equal(mask, expected)
+    mask = classes.dynamic_mask(labels, ["car"], 2)
+    yy, xx = np.mgrid[:9, :9]
+    disc = (yy - 4) ** 2 + (xx - 4) ** 2 <= 4
+    assert not mask[0, 8] and (mask >= disc).all() and not mask[~((abs(yy - 4) <= 2) & (abs(xx - 4) <= 2))].any()
+
+
+# ----------------------------------------------------------------------------- validation in __init__
+def test_missing_model_file(tmp_path):
+    with pytest.raises(InputError, match=r"nope\.onnx: ONNX model file not found"):
+        OnnxSegmenter(conf(tmp_path / "nope.onnx"))
+    with pytest.raises(ConfigError, match="no model file"):
+        OnnxSegmenter({})
+
+
+def test_sha256_checked(tmp_path):
+    path = labels_model(tmp_path / "m.onnx")
+    actual = hashlib.sha256(path.read_bytes()).hexdigest()
+    OnnxSegmenter(conf(path, output="labels", sha256=actual.upper()))
+    wrong = "0" * 64
+    with pytest.raises(InputError) as err:
+        OnnxSegmenter(conf(path, output="labels", sha256=wrong))
+    msg = str(err.value)
+    assert str(path) in msg and "SHA-256 mismatch" in msg and wrong in msg and actual in msg
+
+
+def test_input_size_not_accepted(tmp_path):
+    fixed = labels_model(tmp_path / "f.onnx", in_shape=(1, 3, 4, 8))
+    with pytest.raises(ConfigError) as err:
+        OnnxSegmenter(conf(fixed, output="labels", input_size=[16, 4]))
+    assert "f.onnx" in str(err.value) and "fixed width 8" in str(err.value) and "[16, 4]" in str(err.value)
+    dynamic = labels_model(tmp_path / "d.onnx", in_shape=(1, 3, "H", "W"))
+    with pytest.raises(ConfigError) as err:
+        OnnxSegmenter(conf(dynamic, output="labels", input_size=[32, 20], size_multiple=8))
+    assert "d.onnx" in str(err.value) and "height 20 is not a multiple of size_multiple = 8" in str(err.value)
+    with pytest.raises(ConfigError, match="input_size must be"):
+        OnnxSegmenter(conf(dynamic, output="labels", input_size=[32]))
+
+
+def test_channel_count_mismatch(tmp_path):
+    path = logits_model(tmp_path / "l20.onnx", channels=20)
+    with pytest.raises(ConfigError) as err:
+        OnnxSegmenter(conf(path))  # trainid expects 19 unless num_classes says otherwise
+    assert "l20.onnx" in str(err.value) and "20 channels" in str(err.value) and "num_classes = 19" in str(err.value)
+    with pytest.raises(ConfigError, match="34"):
+        OnnxSegmenter(conf(path, label_set="labelid"))
+    with pytest.raises(ConfigError, match="num_classes must be an integer >= 19"):
+        OnnxSegmenter(conf(path, num_classes=12))
+    # channel count not declared in the graph: found by a probe run in __init__
+    sym = logits_model(tmp_path / "sym.onnx", channels=20, in_shape=(1, 3, "H", "W"),
+                       out_channels_dim="C")
+    with pytest.raises(ConfigError, match="sym.onnx.*20 channels"):
+        OnnxSegmenter(conf(sym, size_multiple=16))
+    assert OnnxSegmenter(conf(sym, num_classes=20))(np.full((5, 7), 13, np.uint8)).max() == 13
+    # a labels config on a logits model
+    with pytest.raises(ConfigError, match="labels output"):
+        OnnxSegmenter(conf(path, output="labels"))
+
+
+def test_bad_config_and_bad_file(tmp_path):
+    path = labels_model(tmp_path / "m.onnx")
+    with pytest.raises(ConfigError, match="colour|color"):
+        OnnxSegmenter(conf(path, color="rgba"))
+    with pytest.raises(ConfigError, match="allowed keys"):
+        OnnxSegmenter(conf(path, treads=2))
+    with pytest.raises(ConfigError, match="output_name 'probs' is not a model output.*labels"):
+        OnnxSegmenter(conf(path, output="labels", output_name="probs"))
+    with pytest.raises(ConfigError, match="std must not contain 0"):
+        OnnxSegmenter(conf(path, std=[1, 0, 1]))
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"not a protobuf at all")
+    with pytest.raises(InputError, match="bad.onnx: cannot load ONNX model"):
+        OnnxSegmenter(conf(bad))
+    seg = OnnxSegmenter(conf(path, output="labels"))
+    with pytest.raises(InputError, match="uint8"):
+        seg(np.zeros((4, 8), np.float32))
+    with pytest.raises(InputError, match="shape"):
+        seg(np.zeros((4, 8, 4), np.uint8))
+
+
+def test_cuda_falls_back_to_cpu_with_warning(tmp_path, caplog):
+    if "CUDAExecutionProvider" in ort.get_available_providers():
+        pytest.skip("CUDA is available here")
+    with caplog.at_level(logging.WARNING, logger="drivesfm"):
+        seg = OnnxSegmenter(conf(labels_model(tmp_path / "m.onnx"), output="labels", providers="cuda"))
+    assert seg.providers == ["CPUExecutionProvider"]
+    assert any("CUDAExecutionProvider" in r.getMessage() for r in caplog.records)
+
+
+def test_default_conf_keys():
+    assert set(default_conf) == {
+        "path", "sha256", "input_name", "input_size", "size_multiple", "color", "scale", "mean",
+        "std", "output", "output_name", "label_set", "num_classes", "fuse_argmax", "threads",
+        "providers"}
+    assert default_conf["threads"] == 2 and default_conf["providers"] == "cpu"
+
+
+# ----------------------------------------------------------------------------- real model
+def test_espnetv2_yaml_matches_shared_checksum():
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.load(REPO / "conf" / "segment" / "espnetv2.yaml")
+    assert cfg.backend == "onnx" and list(cfg.classes) == list(classes.DEFAULT_DYNAMIC_CLASSES)
+    assert set(cfg.onnx) == set(default_conf)
+    sums = SHARED / "models" / "SHA256SUMS"
+    if not sums.is_file():
+        pytest.skip(f"{sums} not present")
+    table = dict(reversed(line.split()) for line in sums.read_text().splitlines() if line.strip())
+    assert cfg.onnx.sha256 == table[Path(cfg.onnx.path).name]
+
+
+@pytest.mark.skipif(not (ESPNET.is_file() and FRAME.is_file()),
+                    reason="shared ESPNetv2 model or KITTI frame not present")
+def test_espnetv2_masks_parked_car(monkeypatch):
+    from omegaconf import OmegaConf
+
+    from drivesfm.io import read_image
+
+    monkeypatch.chdir(REPO)  # the config's path is relative to the repository root
+    cfg = OmegaConf.load(REPO / "conf" / "segment" / "espnetv2.yaml")
+    seg = OnnxSegmenter(cfg.onnx)
+    image = read_image(FRAME, grayscale=True)
+    assert image.shape == (370, 1226)
+    labels = seg(image)
+    assert labels.shape == image.shape and labels.dtype == np.uint8
+    mask = classes.dynamic_mask(labels, cfg.classes, 0)
+    car = mask[190:340, 815:1120].mean()
+    road = mask[250:370, 450:750].mean()
+    sky = mask[0:100, 150:650].mean()
+    print(f"\nESPNetv2 on {FRAME.name}: car box {car:.1%} dynamic, road {road:.1%}, sky {sky:.1%}")
+    assert car >= 0.80 and road <= 0.05 and sky <= 0.05
+    assert (labels[250:370, 450:750] == classes.TRAIN_ID["road"]).mean() > 0.5
+    # dilation grows the mask
+    assert classes.dynamic_mask(labels, cfg.classes, cfg.dilation).sum() > mask.sum()
