@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+os.environ.setdefault("GLOG_minloglevel", "2")   # quiet pycolmap (set before it is imported)
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
@@ -192,7 +193,7 @@ def main() -> None:
     with timer.step("dense features (KA)"):
         fp = dense_mod.extract_features(images, kps, conf.dense_features, keep=keep, progress_desc=None)
     with timer.step("keypoint adjustment"):
-        kps_ref, ka_stats = refinement.keypoint_adjustment(kps, mt, fp, conf.KA, scores=sc)
+        kps_ref, ka_stats = refinement.keypoint_adjustment.keypoint_adjustment(kps, mt, fp, conf.KA, scores=sc)
     res["KA"] = {**ka_stats, "features_mb": fp.nbytes / 2**20, "num_patches": len(fp)}
     del fp
     feats_ref = {n: {**features[n], "keypoints": kps_ref[n]} for n in names}
@@ -209,7 +210,7 @@ def main() -> None:
             fpb = dense_mod.extract_features(images, kpsb, conf.dense_features, keep=keepb,
                                              progress_desc=None)
         with timer.step(f"bundle adjustment{label}"):
-            st = refinement.bundle_adjustment(rec, fpb, conf.BA)
+            st = refinement.bundle_adjustment.bundle_adjustment(rec, fpb, conf.BA)
         return {**st, "features_mb": fpb.nbytes / 2**20, **ate(rec, names)}
 
     if rec1 is not None:
@@ -224,11 +225,14 @@ def main() -> None:
     if "bundle adjustment" in st:
         refine_total += st["dense features (BA)"]["time_s"] + st["bundle adjustment"]["time_s"]
     res["refinement_total_s"] = refine_total
+    res["refinement_total_reusing_patches_s"] = refine_total - st.get(
+        "dense features (BA)", {"time_s": 0.0})["time_s"]
     res["mapping_s"] = st["mapping (baseline)"]["time_s"]
 
     print("\nresults")
     print(f"  mapping (baseline) {res['mapping_s']:.2f} s; refinement (dense+KA+dense+BA) "
-          f"{refine_total:.2f} s -> ratio {refine_total / res['mapping_s']:.2f}")
+          f"{refine_total:.2f} s -> ratio {refine_total / res['mapping_s']:.2f} "
+          f"({res['refinement_total_reusing_patches_s']:.2f} s if BA reuses the KA patches)")
     ka = res["KA"]
     print(f"  KA: {ka['num_tracks']} tracks, {ka['num_keypoints']} keypoints, {ka['num_edges']} edges, "
           f"mean displacement {ka['mean_displacement_px']:.3f} px (median "

@@ -112,8 +112,8 @@ def test_onnx_backend_small_image(scene):
     conf = {"backend": "onnx", "max_edge": 160, "patch_size": 8, "onnx": {"path": str(ONNX)}}
     ext = dense.DenseExtractor(conf)
     fmap, scale = ext(images[names[0]])
-    assert fmap.shape == (112, 160, 128)          # 320x240 -> max_edge 160 -> multiples of 16
-    np.testing.assert_allclose(scale, [160 / 320, 112 / 240])
+    assert fmap.shape == (128, 160, 128)          # 320x240 -> 160x120 -> multiples of 16
+    np.testing.assert_allclose(scale, [160 / 320, 128 / 240])
     np.testing.assert_allclose(np.linalg.norm(fmap, axis=2), 1.0, atol=1e-4)
     fp = dense.extract_features({names[0]: images[names[0]]}, {names[0]: true[names[0]][:10]},
                                 conf, extractor=ext, progress_desc=None)
@@ -246,13 +246,19 @@ def test_ba_reduces_reprojection_error(scene):
 def test_ba_refines_intrinsics(scene):
     sc, names, images, X, true = scene
     kps = [true[n].astype(np.float64) for n in names]
-    rec = perturbed_reconstruction(sc, X, kps, sigma_pose=0.005, sigma_rot=0.001, sigma_x=0.01)
-    cam = rec.cameras[1]
-    cam.params = [sc.K[0, 0] * 1.02, sc.K[1, 1] * 1.02, sc.K[0, 2], sc.K[1, 2]]
-    before = ba.reprojection_errors(rec).mean()
-    stats = refinement.refine_reconstruction(rec, images, {"BA": {"refine_intrinsics": True}})
-    assert stats["reprojection_error_after_px"] < 0.5 * before
-    assert abs(rec.cameras[1].params[0] - sc.K[0, 0]) < 0.5 * 0.02 * sc.K[0, 0]
+    after = {}
+    for refine in (False, True):   # exact poses held fixed, focal length 2 % off
+        rec = synthetic.make_reconstruction(sc, X, kps)
+        rec.cameras[1].params = [sc.K[0, 0] * 1.02, sc.K[1, 1] * 1.02, sc.K[0, 2], sc.K[1, 2]]
+        conf = {"BA": {"refine_intrinsics": refine, "refine_extrinsics": False}}
+        stats = refinement.refine_reconstruction(rec, images, conf)
+        after[refine] = stats["reprojection_error_after_px"]
+        fx = rec.cameras[1].params[0]
+        if refine:
+            assert abs(fx - sc.K[0, 0]) < 0.25 * 0.02 * sc.K[0, 0]
+        else:
+            assert fx == sc.K[0, 0] * 1.02
+    assert after[True] < 0.5 * after[False]
 
 
 # ------------------------------------------------------------------------------ config

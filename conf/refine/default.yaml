@@ -1,16 +1,16 @@
-# Featuremetric refinement (drivesfm.refinement.default_conf), after Pixel-Perfect SfM.
-# Keypoint adjustment (KA) before mapping, bundle adjustment (BA) after.
-# Unknown keys are errors. See docs/refinement.md.
+# Featuremetric refinement (drivesfm.refinement.default_conf), after Pixel-Perfect SfM:
+# keypoint adjustment (KA) before mapping, bundle adjustment (BA) after.
+# Unknown keys are errors. Keys, meanings and measurements: docs/refinement.md.
 enabled: true
 dense_features:
-  backend: filters          # filters (no weights, fast) | onnx (learned, ~3 s/frame)
-  max_edge: 1600
-  patch_size: 16
-  dtype: half
+  backend: filters          # filters (fixed filter bank, no weights, fast) | onnx (learned)
+  max_edge: 1600            # images are downscaled so that max(W, H) <= max_edge
+  patch_size: 16            # patch stored around each keypoint (feature pixels)
+  dtype: half               # half | float
   l2_normalize: true
-  interpolation: bicubic
+  interpolation: bicubic    # bicubic | bilinear
   filters:
-    sigmas: [1.0, 2.0, 4.0]
+    sigmas: [1.0, 2.0, 4.0] # 3 channels per scale: DoG band-pass, d/dx, d/dy
   onnx:
     path: null              # e.g. ../shared/models/disk_depth_dense_1248x384.onnx
     input: image
@@ -18,26 +18,28 @@ dense_features:
     num_threads: 2
 KA:
   apply: true
-  strategy: featuremetric
-  bound: 4.0
+  strategy: featuremetric   # featuremetric | topological_reference
+  bound: 4.0                # max displacement per coordinate, pixels
   loss: {name: cauchy, params: [0.25]}
-  weight_by: score
+  weight_by: score          # score (match confidence) | sim | none
   max_iterations: 100
   function_tolerance: 0.0
   parameter_tolerance: 1.0e-5
   split_in_subproblems: true
-  max_kps_per_problem: 50
+  max_kps_per_problem: 50   # longer tracks are cut into pieces of consecutive images
   min_track_length: 2
+  prior_weight: 0.01        # pull towards the initial keypoint (0 = as Pixel-Perfect SfM)
 BA:
   apply: true
   strategy: feature_reference
   loss: {name: cauchy, params: [0.25]}
   max_iterations: 100
-  function_tolerance: 1.0e-6
+  function_tolerance: 1.0e-4
   parameter_tolerance: 1.0e-8
   refine_extrinsics: true
   refine_intrinsics: false
   min_track_length: 2
+  prior_weight: 0.0         # weight of the reprojection error to the keypoints, 1/px^2
   references:
     loss: {name: cauchy, params: [0.25]}
     iters: 100

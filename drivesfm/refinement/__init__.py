@@ -34,10 +34,10 @@ Both return ``{"applied": False, ...}`` and change nothing when ``enabled`` (or
 ``FeaturePatches.load``); otherwise they extract what they need (patches only
 around the keypoints that are matched, resp. observe a 3D point).
 
-Lower level: :mod:`.dense` (``DenseExtractor``, ``extract_features``,
-``FeaturePatches.interpolate``), :mod:`.keypoint_adjustment` (``build_tracks``,
-``keypoint_adjustment``), :mod:`.bundle_adjustment` (``bundle_adjustment``,
-``reprojection_errors``), :mod:`.synthetic` (rendered test scenes).
+Lower level (modules): ``refinement.dense`` (``DenseExtractor``, ``extract_features``,
+``FeaturePatches.interpolate``), ``refinement.keypoint_adjustment`` (``build_tracks``,
+``keypoint_adjustment``), ``refinement.bundle_adjustment`` (``bundle_adjustment``,
+``reprojection_errors``), ``refinement.synthetic`` (rendered test scenes).
 Results are deterministic: no random initialisation anywhere.
 """
 from __future__ import annotations
@@ -48,17 +48,19 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from ..config import merge, to_dict
+from . import bundle_adjustment, dense, keypoint_adjustment
 from . import bundle_adjustment as _ba
 from . import dense as _dense
 from . import keypoint_adjustment as _ka
-from .bundle_adjustment import bundle_adjustment, observation_mask, reprojection_errors
+from .bundle_adjustment import observation_keypoints, observation_mask, reprojection_errors
 from .dense import DenseExtractor, FeaturePatches, extract_features
-from .keypoint_adjustment import Tracks, build_tracks, keypoint_adjustment
+from .keypoint_adjustment import Tracks, build_tracks
 
 __all__ = [
-    "default_conf", "load_conf", "refine_keypoints", "refine_reconstruction",
+    "default_conf", "load_conf", "refine_keypoints", "refine_reconstruction", "matched_keypoints",
     "DenseExtractor", "FeaturePatches", "extract_features", "Tracks", "build_tracks",
-    "keypoint_adjustment", "bundle_adjustment", "reprojection_errors", "matched_keypoints",
+    "reprojection_errors", "observation_keypoints", "observation_mask",
+    "dense", "keypoint_adjustment", "bundle_adjustment",
 ]
 
 default_conf: dict[str, Any] = {
@@ -110,7 +112,7 @@ def refine_keypoints(images: Mapping[str, Any] | Callable[[str], np.ndarray],
         stats["dense_time_s"] = time.perf_counter() - t
     stats["features_mb"] = features.nbytes / 2**20
     stats["num_patches"] = len(features)
-    out, ka_stats = keypoint_adjustment(keypoints, matches, features, c.KA, scores=scores)
+    out, ka_stats = _ka.keypoint_adjustment(keypoints, matches, features, c.KA, scores=scores)
     stats.update(ka_stats)
     stats["total_time_s"] = time.perf_counter() - t0
     stats["conf"] = to_dict(c)
@@ -135,11 +137,11 @@ def refine_reconstruction(rec, images: Mapping[str, Any] | Callable[[str], np.nd
             raise ValueError("refine_reconstruction: give images or features")
         t = time.perf_counter()
         keep = observation_mask(rec)
-        kps = _ba.observation_keypoints(rec)
+        kps = observation_keypoints(rec)
         features = extract_features(images, kps, c.dense_features, keep=keep)
         stats["dense_time_s"] = time.perf_counter() - t
     stats["features_mb"] = features.nbytes / 2**20
-    stats.update(bundle_adjustment(rec, features, c.BA))
+    stats.update(_ba.bundle_adjustment(rec, features, c.BA))
     stats["total_time_s"] = time.perf_counter() - t0
     stats["conf"] = to_dict(c)
     return stats

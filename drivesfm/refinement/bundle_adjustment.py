@@ -40,11 +40,12 @@ default_conf: dict[str, Any] = {
     "strategy": "feature_reference",
     "loss": {"name": "cauchy", "params": [0.25]},
     "max_iterations": 100,
-    "function_tolerance": 1.0e-6,     # Ceres semantics: |dcost| / cost
+    "function_tolerance": 1.0e-4,     # stop when a step (or the model) gains < this * cost
     "parameter_tolerance": 1.0e-8,    # Ceres semantics: |dx| <= tol * (|x| + tol)
     "refine_extrinsics": True,
     "refine_intrinsics": False,       # fx, fy, cx, cy (f, cx, cy for SIMPLE_PINHOLE)
     "min_track_length": 2,            # observations with a feature patch
+    "prior_weight": 0.0,              # weight of the reprojection error to the keypoints (1/px^2)
     "references": {
         "loss": {"name": "cauchy", "params": [0.25]},
         "iters": 100,
@@ -265,10 +266,11 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
     # reference features: robust mean at the keypoint observations
     t_ref = time.perf_counter()
     f_obs, _, _ = features.interpolate(patch, pb.obs_xy[use], grad=False)
-    ref = robust_mean(f_obs, op, n_pts, c.references.loss, int(c.references.iters))
+    ref = robust_mean(f_obs, op, n_pts, c.references.loss, int(c.references.iters), tol=1e-4)
     stats["reference_time_s"] = time.perf_counter() - t_ref
 
-    # parameter layout of the reduced (camera) system
+    # parameter layout of the reduced (camera) system: per observation, the global
+    # index of each of its camera-side parameters (rotation 3, centre 3, intrinsics 4)
     cam_of_image = pb.cam_of_image
     n_cam = len(pb.camera_ids)
     pose_idx = np.full((n_img, 6), -1, np.int64)
@@ -292,51 +294,70 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
             else:  # one focal length: fx and fy share the index
                 intr_idx[q] = nr + np.array([0, 0, 1, 2])
                 nr += 3
-    obs_r_idx = np.concatenate([pose_idx[oi], intr_idx[cam_of_image[oi]]], 1)  # (M, 10)
+    cols = ([0, 1, 2, 3, 4, 5] if c.refine_extrinsics else []) + \
+        ([6, 7, 8, 9] if c.refine_intrinsics else [])
+    ridx = np.concatenate([pose_idx[oi], intr_idx[cam_of_image[oi]]], 1)[:, cols]  # (M, nc)
+    nc = len(cols)
     dummy = nr
-    ridx = np.where(obs_r_idx >= 0, obs_r_idx, dummy)
+    ridx = np.where(ridx >= 0, ridx, dummy)
+    mu = float(c.prior_weight)
+    xy_used = pb.obs_xy[use]
 
     R, cc, intr = pb.R.copy(), pb.c.copy(), pb.intr.copy()
     X = pb.X.copy()
     Xu = X[pts_used].copy()
 
-    def evaluate(R, cc, intr, Xu, grad=True):
+    def evaluate(R, cc, intr, Xu):
         uv, Xc, ok = _project(R, cc, intr, Xu, oi, op, cam_of_image)
-        f, df, _ = features.interpolate(patch, uv, grad=grad)
+        f, df, inside = features.interpolate(patch, uv)
         r = f.astype(np.float64) - ref[op]
-        s = np.einsum("mc,mc->m", r, r)
-        s = np.where(ok, s, 4.0)
+        # behind the camera, or beyond the part of the patch that can be interpolated:
+        # the largest cost and no gradient, so that a step cannot carry an observation
+        # off its keypoint's patch (where the feature would be constant) unnoticed
+        ok &= inside
+        s = np.where(ok, np.einsum("mc,mc->m", r, r), 4.0)
         rho, drho = loss(s)
-        return float(rho.sum()), (uv, Xc, ok, r, df, drho)
+        cost = 0.5 * rho.sum()
+        if mu > 0:
+            e = np.where(ok[:, None], uv - xy_used, 0.0)
+            cost += 0.5 * mu * float((e * e).sum())
+        return cost, (uv, Xc, ok, r, df, drho)
 
     def linearise(state):
         uv, Xc, ok, r, df, drho = state
         w = np.where(ok, drho, 0.0)
-        J = df.astype(np.float64)
-        huv = w[:, None, None] * np.einsum("mci,mcj->mij", J, J)
-        guv = w[:, None] * np.einsum("mci,mc->mi", J, r)
+        J = df.astype(np.float64)                               # (M, C, 2)
+        Jt = J.transpose(0, 2, 1)
+        huv = w[:, None, None] * (Jt @ J)                       # (M, 2, 2)
+        guv = w[:, None] * (Jt @ r[:, :, None])[..., 0]         # (M, 2)
+        if mu > 0:
+            huv = huv + mu * ok[:, None, None] * np.eye(2)
+            guv = guv + mu * np.where(ok[:, None], uv - xy_used, 0.0)
         k = intr[cam_of_image[oi]]
         z = np.where(ok, Xc[:, 2], 1.0)
         x, y = Xc[:, 0] / z, Xc[:, 1] / z
         zero = np.zeros(n_obs)
         dpi = np.stack([np.stack([k[:, 0] / z, zero, -k[:, 0] * x / z], 1),
                         np.stack([zero, k[:, 1] / z, -k[:, 1] * y / z], 1)], 1)  # (M,2,3)
-        Ri = R[oi]
-        a_x = dpi @ Ri                                       # d uv / d X
-        a_w = -dpi @ _skew(Xc)                                # d uv / d omega
-        a_c = -a_x                                           # d uv / d centre
-        one = np.ones(n_obs)
-        a_k = np.stack([np.stack([x, zero, one, zero], 1),
-                        np.stack([zero, y, zero, one], 1)], 1)  # d uv / d (fx, fy, cx, cy)
-        a_r = np.concatenate([a_w, a_c, a_k], 2)              # (M, 2, 10)
+        a_x = dpi @ R[oi]                                       # d uv / d X
+        parts = []
+        if c.refine_extrinsics:
+            parts += [-dpi @ _skew(Xc), -a_x]                   # d uv / d (omega, centre)
+        if c.refine_intrinsics:
+            one = np.ones(n_obs)
+            parts.append(np.stack([np.stack([x, zero, one, zero], 1),
+                                   np.stack([zero, y, zero, one], 1)], 1))
+        a_r = np.concatenate(parts, 2) if parts else np.zeros((n_obs, 2, 0))
         return huv, guv, a_r, a_x
 
     def normal_equations(huv, guv, a_r, a_x):
-        hr = np.einsum("mki,mkl,mlj->mij", a_r, huv, a_r)     # (M,10,10)
-        hrx = np.einsum("mki,mkl,mlj->mij", a_r, huv, a_x)    # (M,10,3)
-        hxx = np.einsum("mki,mkl,mlj->mij", a_x, huv, a_x)    # (M,3,3)
-        gr = np.einsum("mki,mk->mi", a_r, guv)
-        gx = np.einsum("mki,mk->mi", a_x, guv)
+        art = a_r.transpose(0, 2, 1)
+        hx = huv @ a_x                                          # (M,2,3)
+        hr = art @ (huv @ a_r)                                  # (M,nc,nc)
+        hrx = art @ hx                                          # (M,nc,3)
+        hxx = a_x.transpose(0, 2, 1) @ hx                       # (M,3,3)
+        gr = (art @ guv[:, :, None])[..., 0]
+        gx = (a_x.transpose(0, 2, 1) @ guv[:, :, None])[..., 0]
         size = nr + 1
         ii = (ridx[:, :, None] * size + ridx[:, None, :]).ravel()
         S = np.bincount(ii, weights=hr.ravel(), minlength=size * size).reshape(size, size)
@@ -346,21 +367,35 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
         g_x = np.stack([np.bincount(op, weights=gx[:, a], minlength=n_pts) for a in range(3)], 1)
         return S[:nr, :nr], g_r[:nr], V, g_x, hrx
 
+    # Schur complement on the points. The coupling block W (nr x 3P) has a fixed
+    # sparsity pattern: build its CSR structure once, then only refill the values.
+    w_rows = np.broadcast_to(ridx[:, :, None], (n_obs, nc, 3)).ravel()
+    w_cols = np.broadcast_to((3 * op[:, None] + np.arange(3))[:, None, :], (n_obs, nc, 3)).ravel()
+    w_keep = np.flatnonzero(w_rows < nr)
+    if nr:
+        # duplicates (SIMPLE_PINHOLE's shared focal) are summed by csr construction: map
+        # every kept value to its slot in the canonical CSR data array
+        pat = sp.csr_matrix((np.arange(1, len(w_keep) + 1, dtype=np.float64),
+                             (w_rows[w_keep], w_cols[w_keep])), shape=(nr, 3 * n_pts))
+        pat.sum_duplicates()
+        key = w_rows[w_keep].astype(np.int64) * (3 * n_pts) + w_cols[w_keep]
+        csr_key = np.repeat(np.arange(nr), np.diff(pat.indptr)).astype(np.int64) * (3 * n_pts) \
+            + pat.indices
+        slot = np.searchsorted(csr_key, key)
+        nnz = len(csr_key)
+
+    def coupling(vals):
+        data = np.bincount(slot, weights=vals.ravel()[w_keep], minlength=nnz)
+        return sp.csr_matrix((data, pat.indices, pat.indptr), shape=(nr, 3 * n_pts))
+
     def solve(S, g_r, V, g_x, hrx, lam):
-        dS = np.clip(np.diag(S), 1e-6, 1e32)
         dV = np.clip(np.einsum("pii->pi", V), 1e-6, 1e32)
-        Vd = V + lam * dV[:, :, None] * np.eye(3)
-        Vinv = np.linalg.inv(Vd)
-        cols = (3 * op[:, None] + np.arange(3)).repeat(10, 0).reshape(n_obs, 10, 3)
-        rows = np.broadcast_to(ridx[:, :, None], (n_obs, 10, 3))
-        keep = (rows < nr).ravel()
-        shape = (nr, 3 * n_pts)
-        W = sp.csr_matrix((hrx.ravel()[keep], (rows.ravel()[keep], cols.ravel()[keep])), shape=shape)
-        Y = np.einsum("mij,mjk->mik", hrx, Vinv[op])
-        Ysp = sp.csr_matrix((Y.ravel()[keep], (rows.ravel()[keep], cols.ravel()[keep])), shape=shape)
+        Vinv = np.linalg.inv(V + lam * dV[:, :, None] * np.eye(3))
         if nr:
-            Sd = S + np.diag(lam * dS)
-            Sch = Sd - (Ysp @ W.T).toarray()
+            dS = np.clip(np.diag(S), 1e-6, 1e32)
+            W = coupling(hrx)
+            Ysp = coupling(hrx @ Vinv[op])
+            Sch = S + np.diag(lam * dS) - (Ysp @ W.T).toarray()
             rhs = -(g_r - Ysp @ g_x.ravel())
             try:
                 dr = scipy.linalg.solve(Sch, rhs, assume_a="sym")
@@ -370,14 +405,14 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
         else:
             dr = np.zeros(0)
             wt = np.zeros((n_pts, 3))
-        dx = np.einsum("pij,pj->pi", Vinv, -g_x - wt)
+        dx = (Vinv @ (-g_x - wt)[:, :, None])[..., 0]
         return dr, dx
 
     def apply(dr, dx, R, cc, intr, Xu):
-        R2, c2, k2 = R.copy(), cc.copy(), intr.copy()
+        R2, c2, k2 = R, cc, intr
         full = np.concatenate([dr, [0.0]])
-        dp = full[np.where(pose_idx >= 0, pose_idx, dummy)]
         if c.refine_extrinsics:
+            dp = full[np.where(pose_idx >= 0, pose_idx, dummy)]
             R2 = Rotation.from_rotvec(dp[:, :3]).as_matrix() @ R
             c2 = cc + dp[:, 3:]
         if c.refine_intrinsics:
@@ -394,18 +429,21 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
     for it in range(int(c.max_iterations)):
         if lin is None:
             huv, guv, a_r, a_x = linearise(state)
-            S, g_r, V, g_x, hrx = normal_equations(huv, guv, a_r, a_x)
-            lin = (huv, guv, a_r, a_x, S, g_r, V, g_x, hrx)
+            lin = (huv, guv, a_r, a_x) + normal_equations(huv, guv, a_r, a_x)
         huv, guv, a_r, a_x, S, g_r, V, g_x, hrx = lin
         dr, dx = solve(S, g_r, V, g_x, hrx, lam)
-        # model decrease from the image-space linearisation
+        # decrease predicted by the Gauss-Newton model, from the image-space linearisation
         full = np.concatenate([dr, [0.0]])
-        duv = np.einsum("mki,mi->mk", a_r, full[ridx]) + np.einsum("mki,mi->mk", a_x, dx[op])
-        pred = -(np.einsum("mk,mk->", guv, duv) + 0.5 * np.einsum("mk,mkl,ml->", duv, huv, duv))
+        duv = (a_r @ full[ridx][:, :, None])[..., 0] + (a_x @ dx[op][:, :, None])[..., 0]
+        quad = np.einsum("mk,mk->", duv, (huv @ duv[:, :, None])[..., 0])
+        pred = -(np.einsum("mk,mk->", guv, duv) + 0.5 * quad)
+        if pred <= ftol * cost:
+            break   # the model predicts no useful decrease: converged
         cand = apply(dr, dx, R, cc, intr, Xu)
         new_cost, new_state = evaluate(*cand)
         actual = cost - new_cost
         rho_q = actual / pred if pred > 0 else -1.0
+        log.debug("BA it %d: cost %.6g pred %.4g actual %.4g lam %.3g", it, cost, pred, actual, lam)
         step_norm = np.sqrt((dr ** 2).sum() + (dx ** 2).sum())
         x_norm = np.sqrt((Xu ** 2).sum() + (cc ** 2).sum())
         if actual > 0 and rho_q > 1e-3:

@@ -127,7 +127,8 @@ class DenseExtractor:
             return max(16, int(round(w / 16)) * 16), max(16, int(round(h / 16)) * 16)
         return max(1, int(round(w))), max(1, int(round(h)))
 
-    def __call__(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def planes(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Feature map as (C, H', W') float32 planes, not normalised, and the scale (sx, sy)."""
         if image.ndim == 3:
             gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
             rgb = image
@@ -138,36 +139,48 @@ class DenseExtractor:
         scale = np.array([tw / w, th / h], np.float64)
         if self.conf.backend == "filters":
             img = gray if (tw, th) == (w, h) else cv2.resize(gray, (tw, th), interpolation=cv2.INTER_AREA)
-            fmap = filter_bank(img, self.conf.filters.sigmas)
-        else:
-            if rgb is None:
-                rgb = np.repeat(gray[..., None], 3, axis=2)
-            img = rgb if (tw, th) == (w, h) else cv2.resize(
-                rgb, (tw, th), interpolation=cv2.INTER_AREA if tw < w else cv2.INTER_LINEAR)
-            x = (img.astype(np.float32) / 255.0).transpose(2, 0, 1)[None]
-            out = self._session.run([self.conf.onnx.output], {self.conf.onnx.input: x})[0]
-            fmap = np.ascontiguousarray(out[0].transpose(1, 2, 0), dtype=np.float32)
+            return filter_bank(img, self.conf.filters.sigmas), scale
+        if rgb is None:
+            rgb = np.repeat(gray[..., None], 3, axis=2)
+        img = rgb if (tw, th) == (w, h) else cv2.resize(
+            rgb, (tw, th), interpolation=cv2.INTER_AREA if tw < w else cv2.INTER_LINEAR)
+        x = (img.astype(np.float32) / 255.0).transpose(2, 0, 1)[None]
+        out = self._session.run([self.conf.onnx.output], {self.conf.onnx.input: x})[0]
+        return np.ascontiguousarray(out[0], dtype=np.float32), scale
+
+    def __call__(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Dense feature map (H', W', C) float32 (L2-normalised if configured) and scale."""
+        planes, scale = self.planes(image)
+        fmap = np.ascontiguousarray(planes.transpose(1, 2, 0))
         if self.conf.l2_normalize:
             fmap /= np.maximum(np.linalg.norm(fmap, axis=2, keepdims=True), 1e-12)
         return fmap, scale
 
 
 def filter_bank(gray: np.ndarray, sigmas) -> np.ndarray:
-    """(H, W, 3*len(sigmas)) float32: per scale a DoG band-pass and the two derivatives.
+    """(3*len(sigmas), H, W) float32: per scale a DoG band-pass and the two derivatives.
 
-    Derivatives are scale-normalised (multiplied by sigma) so that the scales have
-    comparable magnitudes before the per-pixel normalisation.
+    Per scale ``s``: ``G_s * I - G_2s * I`` and ``s * d/dx``, ``s * d/dy`` of ``G_s * I``
+    (central differences; scale-normalised so that the scales have comparable
+    magnitudes before the per-pixel normalisation).
     """
-    img = gray.astype(np.float32) / 255.0
-    chans = []
-    for s in sigmas:
-        s = float(s)
-        g1 = cv2.GaussianBlur(img, (0, 0), s, borderType=cv2.BORDER_REFLECT)
-        g2 = cv2.GaussianBlur(img, (0, 0), 2.0 * s, borderType=cv2.BORDER_REFLECT)
-        gx = cv2.Sobel(g1, cv2.CV_32F, 1, 0, ksize=1, scale=0.5, borderType=cv2.BORDER_REFLECT)
-        gy = cv2.Sobel(g1, cv2.CV_32F, 0, 1, ksize=1, scale=0.5, borderType=cv2.BORDER_REFLECT)
-        chans += [g1 - g2, s * gx, s * gy]
-    return np.ascontiguousarray(np.stack(chans, axis=2))
+    img = gray.astype(np.float32) * np.float32(1.0 / 255.0)
+    blurs: dict[float, np.ndarray] = {}
+
+    def blur(s: float) -> np.ndarray:
+        if s not in blurs:
+            blurs[s] = cv2.GaussianBlur(img, (0, 0), s, borderType=cv2.BORDER_REFLECT)
+        return blurs[s]
+
+    out = np.empty((3 * len(sigmas),) + img.shape, np.float32)
+    for k, s in enumerate(float(v) for v in sigmas):
+        g = blur(s)
+        np.subtract(g, blur(2.0 * s), out=out[3 * k])
+        cv2.Sobel(g, cv2.CV_32F, 1, 0, dst=out[3 * k + 1], ksize=1, scale=0.5 * s,
+                  borderType=cv2.BORDER_REFLECT)
+        cv2.Sobel(g, cv2.CV_32F, 0, 1, dst=out[3 * k + 2], ksize=1, scale=0.5 * s,
+                  borderType=cv2.BORDER_REFLECT)
+    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -216,13 +229,14 @@ class FeaturePatches:
         return idx if kp_idx is None else idx[np.asarray(kp_idx, np.int64)]
 
     def interpolate(self, ids: np.ndarray, xy: np.ndarray, grad: bool = True,
-                    chunk: int | None = None):
+                    chunk: int | None = None, excess: bool = False):
         """Features at image positions ``xy`` (M, 2) (COLMAP coords) in patches ``ids`` (M,).
 
         Returns ``f`` (M, C) float32, ``df`` (M, C, 2) float32 (derivative with respect to
         the image x and y, or None when ``grad`` is False) and ``inside`` (M,) bool. A
         position outside the interpolable part of its patch is clamped to it (constant
-        feature, zero derivative there) and has ``inside`` False.
+        feature, zero derivative there) and has ``inside`` False. With ``excess``, also
+        returns (M, 2) float64: how far (image pixels) each position lies beyond that part.
         """
         ids = np.asarray(ids, np.int64)
         xy = np.asarray(xy, np.float64)
@@ -232,15 +246,18 @@ class FeaturePatches:
         f = np.empty((m, c), np.float32)
         df = np.empty((m, c, 2), np.float32) if grad else None
         inside = np.empty(m, bool)
+        out = np.empty((m, 2)) if excess else None
         for s in range(0, m, chunk):
             e = min(m, s + chunk)
-            fi, dfi, ins = _interp(self.patches, self.origins, self.scales, ids[s:e], xy[s:e],
-                                   grad, self.interpolation)
+            fi, dfi, ins, exc = _interp(self.patches, self.origins, self.scales, ids[s:e], xy[s:e],
+                                        grad, self.interpolation)
             f[s:e] = fi
             if grad:
                 df[s:e] = dfi
             inside[s:e] = ins
-        return f, df, inside
+            if excess:
+                out[s:e] = exc
+        return (f, df, inside, out) if excess else (f, df, inside)
 
     def subset(self, ids: np.ndarray) -> "FeaturePatches":
         """A copy holding only patch rows ``ids`` (indices are remapped)."""
@@ -282,6 +299,28 @@ class FeaturePatches:
                        str(h5.attrs["interpolation"]), json.loads(h5.attrs["conf"]))
 
 
+def to_half(a: np.ndarray) -> np.ndarray:
+    """float32 -> float16, with OpenCV's vectorised conversion (numpy's is ~10x slower)."""
+    a = np.ascontiguousarray(a, np.float32)
+    if a.size == 0 or a.ndim < 1:
+        return a.astype(np.float16)
+    flat = a.reshape(-1, a.shape[-1]) if a.ndim > 1 else a.reshape(-1, 1)
+    if flat.shape[1] > 512:
+        return a.astype(np.float16)
+    return cv2.convertFp16(flat).view(np.float16).reshape(a.shape)
+
+
+def to_float(a: np.ndarray) -> np.ndarray:
+    """float16 -> float32 (OpenCV), other dtypes with numpy."""
+    if a.dtype != np.float16 or a.size == 0:
+        return np.asarray(a, np.float32)
+    a = np.ascontiguousarray(a)
+    flat = a.reshape(-1, a.shape[-1]) if a.ndim > 1 else a.reshape(-1, 1)
+    if flat.shape[1] > 512:
+        return a.astype(np.float32)
+    return cv2.convertFp16(flat.view(np.int16)).reshape(a.shape)
+
+
 def _cubic_weights(t: np.ndarray):
     """Catmull-Rom weights (and derivatives) for the 4 samples at -1, 0, 1, 2; t in [0, 1)."""
     t2, t3 = t * t, t * t * t
@@ -318,21 +357,19 @@ def _interp(patches, origins, scales, ids, xy, grad, mode):
     rows = i0[:, 1, None] + rng          # (M, taps) y indices
     cols = i0[:, 0, None] + rng          # (M, taps) x indices
     flat = (ids[:, None, None] * p + rows[:, :, None]) * p + cols[:, None, :]
-    v = np.take(patches.reshape(-1, c), flat.reshape(-1), axis=0).astype(np.float32)
-    v = v.reshape(len(ids), taps, taps, c)
-    wx32, wy32 = wx.astype(np.float32), wy.astype(np.float32)
-    a = np.einsum("myxc,mx->myc", v, wx32)
-    f = np.einsum("myc,my->mc", a, wy32)
+    v = to_float(np.take(patches.reshape(-1, c), flat.reshape(-1), axis=0))
+    v = v.reshape(len(ids), taps * taps, c)
+    # separable weights as one (M, k, taps*taps) matrix: value, d/dx, d/dy
     if not grad:
-        return f, None, inside
-    b = np.einsum("myxc,mx->myc", v, dwx.astype(np.float32))
-    fx = np.einsum("myc,my->mc", b, wy32)
-    fy = np.einsum("myc,my->mc", a, dwy.astype(np.float32))
-    # d/dx_image = d/dloc * scale; zero where clamped
-    gx = (sc[:, 0] * moving[:, 0]).astype(np.float32)
-    gy = (sc[:, 1] * moving[:, 1]).astype(np.float32)
-    df = np.stack([fx * gx[:, None], fy * gy[:, None]], axis=2)
-    return f, df, inside
+        wts = (wy[:, :, None] * wx[:, None, :]).reshape(len(ids), 1, taps * taps)
+        return (wts.astype(np.float32) @ v)[:, 0], None, inside, (loc - clipped) / sc
+    gx = sc[:, 0] * moving[:, 0]      # d/dx_image = d/dloc * scale; zero where clamped
+    gy = sc[:, 1] * moving[:, 1]
+    wts = np.stack([wy[:, :, None] * wx[:, None, :],
+                    wy[:, :, None] * dwx[:, None, :] * gx[:, None, None],
+                    dwy[:, :, None] * wx[:, None, :] * gy[:, None, None]], 1)
+    out = wts.reshape(len(ids), 3, taps * taps).astype(np.float32) @ v     # (M, 3, C)
+    return out[:, 0], out[:, 1:].transpose(0, 2, 1), inside, (loc - clipped) / sc
 
 
 def _patch_origins(xy: np.ndarray, scale: np.ndarray, p: int) -> np.ndarray:
@@ -341,23 +378,44 @@ def _patch_origins(xy: np.ndarray, scale: np.ndarray, p: int) -> np.ndarray:
     return (np.floor(u) - (p // 2 - 1)).astype(np.int32)
 
 
+def extract_patches_from_planes(planes: np.ndarray, scale: np.ndarray, xy: np.ndarray,
+                                patch_size: int, dtype=np.float16, normalize: bool = True,
+                                out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Patches (N, P, P, C) around COLMAP positions ``xy`` (N, 2) of a (C, H, W) map.
+
+    Outside the map the border value is repeated. With ``normalize`` every patch pixel's
+    feature vector is scaled to unit L2 norm. Returns the patches (written into ``out``
+    if given) and their origins (feature-map index of patch pixel (0, 0), x then y).
+    """
+    p = int(patch_size)
+    c, h, w = planes.shape
+    n = len(xy)
+    origins = _patch_origins(np.asarray(xy, np.float64).reshape(-1, 2), scale, p)
+    rng = np.arange(p)
+    rows = np.clip(origins[:, 1, None] + rng, 0, h - 1)
+    cols = np.clip(origins[:, 0, None] + rng, 0, w - 1)
+    flat = (rows[:, :, None] * w + cols[:, None, :]).ravel()
+    if normalize:   # per pixel, on the map: cheaper than per patch pixel once patches overlap
+        inv = np.einsum("chw,chw->hw", planes, planes)
+        np.sqrt(inv, out=inv)
+        np.maximum(inv, 1e-12, out=inv)
+        np.divide(1.0, inv, out=inv)
+        planes = planes * inv[None]
+    hwc = cv2.merge(list(planes)) if c <= 512 else np.ascontiguousarray(planes.transpose(1, 2, 0))
+    hwc = hwc.reshape(h * w, c)
+    if dtype == np.float16:
+        hwc = to_half(hwc)
+    if out is None:
+        out = np.empty((n, p, p, c), dtype)
+    np.take(hwc, flat, axis=0, out=out.reshape(-1, c))
+    return out, origins
+
+
 def extract_patches_from_map(fmap: np.ndarray, scale: np.ndarray, xy: np.ndarray,
                              patch_size: int, dtype=np.float16) -> tuple[np.ndarray, np.ndarray]:
-    """Patches (N, P, P, C) around COLMAP positions ``xy`` (N, 2) and their origins (N, 2)."""
-    p = int(patch_size)
-    h, w, c = fmap.shape
-    origins = _patch_origins(np.asarray(xy, np.float64), scale, p)
-    pad = p
-    padded = np.pad(fmap, ((pad, pad), (pad, pad), (0, 0)), mode="edge")
-    ox = np.clip(origins[:, 0] + pad, 0, w + pad)
-    oy = np.clip(origins[:, 1] + pad, 0, h + pad)
-    rng = np.arange(p)
-    rows = oy[:, None] + rng
-    cols = ox[:, None] + rng
-    out = padded[rows[:, :, None], cols[:, None, :]]          # (N, P, P, C)
-    # positions far outside the image: the clip above shifts the patch; record the true origin
-    origins = np.stack([ox - pad, oy - pad], 1).astype(np.int32)
-    return out.astype(dtype), origins
+    """Patches (N, P, P, C) around ``xy`` of an (H, W, C) map (used as is, not normalised)."""
+    return extract_patches_from_planes(np.ascontiguousarray(fmap.transpose(2, 0, 1)), scale, xy,
+                                       patch_size, dtype, normalize=False)
 
 
 ImageSource = Mapping[str, "np.ndarray | str | Path"]
@@ -393,33 +451,39 @@ def extract_features(images: ImageSource | Callable[[str], np.ndarray],
     c = extractor.conf
     dtype = np.float16 if c.dtype == "half" else np.float32
     names = sorted(keypoints)
-    all_p, all_o, all_s, index = [], [], [], {}
-    total = 0
-    t0 = time.perf_counter()
-    it = progress(names, desc=progress_desc) if progress_desc else names
-    for name in it:
-        kps = np.asarray(keypoints[name], np.float64).reshape(-1, 2)
-        sel = np.arange(len(kps))
+    sels, index, total = {}, {}, 0
+    for name in names:
+        n_kp = len(np.asarray(keypoints[name]).reshape(-1, 2))
+        sel = np.arange(n_kp)
         if keep is not None:
             k = np.asarray(keep.get(name, np.zeros(0, np.int64)))
             sel = np.flatnonzero(k) if k.dtype == bool else np.unique(k.astype(np.int64))
-        idx = np.full(len(kps), -1, np.int64)
-        if len(sel):
-            fmap, scale = extractor(_get_image(images, name))
-            p, o = extract_patches_from_map(fmap, scale, kps[sel], c.patch_size, dtype)
-            all_p.append(p)
-            all_o.append(o)
-            all_s.append(np.broadcast_to(scale.astype(np.float32), (len(sel), 2)))
-            idx[sel] = total + np.arange(len(sel))
-            total += len(sel)
-        index[name] = idx
-    if all_p:
-        patches = np.concatenate(all_p)
-        origins = np.concatenate(all_o)
-        scales = np.ascontiguousarray(np.concatenate(all_s))
-    else:
-        ch = extractor.channels or 1
-        patches = np.zeros((0, c.patch_size, c.patch_size, ch), dtype)
+        idx = np.full(n_kp, -1, np.int64)
+        idx[sel] = total + np.arange(len(sel))
+        sels[name], index[name] = sel, idx
+        total += len(sel)
+    channels = extractor.channels
+    patches = origins = scales = None
+    t0 = time.perf_counter()
+    it = progress(names, desc=progress_desc) if progress_desc else names
+    for name in it:
+        sel = sels[name]
+        if len(sel) == 0:
+            continue
+        planes, scale = extractor.planes(_get_image(images, name))
+        if patches is None:
+            channels = planes.shape[0]
+            patches = np.empty((total, c.patch_size, c.patch_size, channels), dtype)
+            origins = np.zeros((total, 2), np.int32)
+            scales = np.zeros((total, 2), np.float32)
+        rows = index[name][sel]
+        kps = np.asarray(keypoints[name], np.float64).reshape(-1, 2)[sel]
+        _, o = extract_patches_from_planes(planes, scale, kps, c.patch_size, dtype,
+                                           bool(c.l2_normalize), out=patches[rows[0]:rows[-1] + 1])
+        origins[rows] = o
+        scales[rows] = scale
+    if patches is None:
+        patches = np.zeros((0, c.patch_size, c.patch_size, channels or 1), dtype)
         origins = np.zeros((0, 2), np.int32)
         scales = np.zeros((0, 2), np.float32)
     fp = FeaturePatches(patches, origins, scales, index, str(c.interpolation), to_dict(c))

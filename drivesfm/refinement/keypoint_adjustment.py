@@ -50,6 +50,7 @@ default_conf: dict[str, Any] = {
     "split_in_subproblems": True,
     "max_kps_per_problem": 50,          # longer tracks are cut into pieces of consecutive images
     "min_track_length": 2,
+    "prior_weight": 0.01,               # pull to the initial keypoint, per match (0: as pixsfm)
 }
 
 _STRATEGIES = ("featuremetric", "topological_reference")
@@ -351,6 +352,128 @@ def _predicted_decrease(layout: _BlockLayout, hflat: np.ndarray, g_node: np.ndar
     return pred
 
 
+class _SubProblem:
+    """The still-active tracks, renumbered: nodes, edges and block layout of the normal equations."""
+
+    def __init__(self, tracks: np.ndarray, node_track, free, ea, eb, etrack):
+        t_lut = np.full(int(node_track.max()) + 1, -1, np.int64)
+        t_lut[tracks] = np.arange(len(tracks))
+        self.tracks = tracks
+        self.nodes = np.flatnonzero(t_lut[node_track] >= 0)
+        n_lut = np.full(len(node_track), -1, np.int64)
+        n_lut[self.nodes] = np.arange(len(self.nodes))
+        self.node_track = t_lut[node_track[self.nodes]]
+        self.free = free[self.nodes]
+        self.edges = np.flatnonzero(t_lut[etrack] >= 0)
+        self.ea, self.eb = n_lut[ea[self.edges]], n_lut[eb[self.edges]]
+        self.etrack = t_lut[etrack[self.edges]]
+        self.layout = _BlockLayout(self.node_track, self.free, len(tracks))
+        L = self.layout
+        self.idx = np.concatenate([L.flat_index(self.ea, self.ea, self.etrack),
+                                   L.flat_index(self.eb, self.eb, self.etrack),
+                                   L.flat_index(self.ea, self.eb, self.etrack),
+                                   L.flat_index(self.eb, self.ea, self.etrack)], 1).reshape(-1)
+        self.idx_ok = self.idx >= 0
+        self.idx = self.idx[self.idx_ok]
+        fn = np.flatnonzero(self.free)
+        pidx = L.flat_index(fn, fn, self.node_track[fn])
+        self.prior_nodes = fn
+        self.prior_idx = np.stack([pidx[:, 0, 0], pidx[:, 1, 1]], 1).reshape(-1)
+
+
+def _solve_tracks(x0, bound, free, node_track, t_count, ea, eb, w, mu, pid, features, loss, c):
+    """Batched LM over all tracks; the problem is re-compacted as tracks converge."""
+    k = len(x0)
+    etrack = node_track[ea]
+    lo, hi = x0 - bound, x0 + bound
+    x = x0.copy()
+    f, df, _ = features.interpolate(pid, x0)
+    free_f = free.astype(np.float32)[:, None]
+
+    def costs(sub, fv, xv):
+        """Cost per sub-problem track of features ``fv`` / positions ``xv`` (sub-local rows)."""
+        r = fv[sub.ea] - fv[sub.eb]
+        s = np.einsum("ec,ec->e", r, r).astype(np.float64)
+        rho, drho = loss(s)
+        we = w[sub.edges]
+        cost = np.bincount(sub.etrack, weights=0.5 * we * rho, minlength=len(sub.tracks))
+        d2 = ((xv - x0[sub.nodes]) ** 2).sum(1)
+        cost += np.bincount(sub.node_track, weights=0.5 * mu[sub.nodes] * d2,
+                            minlength=len(sub.tracks))
+        return cost, r, we * drho
+
+    lam = np.full(t_count, 1e-4)
+    nu = np.full(t_count, 2.0)
+    iters = np.zeros(t_count, np.int64)
+    n_free = np.bincount(node_track[free], minlength=t_count)
+    active = n_free > 0
+    ftol, ptol = float(c.function_tolerance), float(c.parameter_tolerance)
+    sub = _SubProblem(np.flatnonzero(active), node_track, free, ea, eb, etrack)
+    cost_all, _, _ = costs(_SubProblem(np.arange(t_count), node_track, free, ea, eb, etrack), f, x)
+    cost0 = cost_all.copy()
+    cost = cost_all.copy()
+    for _ in range(int(c.max_iterations)):
+        act = active[sub.tracks]
+        if not act.any():
+            break
+        if act.mean() < 0.5:   # re-compact on the active tracks
+            sub = _SubProblem(sub.tracks[act], node_track, free, ea, eb, etrack)
+        T = sub.tracks
+        nodes = sub.nodes
+        fs, dfs, xs = f[nodes], df[nodes], x[nodes]
+        cost_s, r, irls = costs(sub, fs, xs)
+        ja = dfs[sub.ea] * free_f[nodes[sub.ea], :, None]      # (E, C, 2)
+        jb = -dfs[sub.eb] * free_f[nodes[sub.eb], :, None]
+        jat, jbt = ja.transpose(0, 2, 1), jb.transpose(0, 2, 1)
+        wi = irls[:, None, None].astype(np.float32)
+        blocks = np.concatenate([wi * (jat @ ja), wi * (jbt @ jb), wi * (jat @ jb),
+                                 wi * (jbt @ ja)], 1).reshape(-1)[sub.idx_ok]
+        L = sub.layout
+        hflat = np.bincount(sub.idx, weights=blocks, minlength=L.total)
+        hflat[sub.prior_idx] += np.repeat(mu[nodes[sub.prior_nodes]], 2)
+        ga = irls[:, None] * (jat @ r[:, :, None])[..., 0]
+        gb = irls[:, None] * (jbt @ r[:, :, None])[..., 0]
+        ab = np.concatenate([sub.ea, sub.eb])
+        gab = np.concatenate([ga, gb])
+        nn = len(nodes)
+        g = np.stack([np.bincount(ab, weights=gab[:, 0], minlength=nn),
+                      np.bincount(ab, weights=gab[:, 1], minlength=nn)], axis=1)
+        g += mu[nodes, None] * (xs - x0[nodes])
+        step = _solve_blocks(L, hflat, g, lam[T], np.ones(len(T), bool))
+        x_new = np.where(sub.free[:, None], np.clip(xs + step, lo[nodes], hi[nodes]), xs)
+        dx = x_new - xs
+        fn = np.flatnonzero(sub.free)
+        f_new, df_new = fs.copy(), dfs.copy()
+        f_new[fn], df_new[fn], _ = features.interpolate(pid[nodes[fn]], x_new[fn])
+        new_cost, _, _ = costs(sub, f_new, x_new)
+        pred = _predicted_decrease(L, hflat, g, dx, len(T), np.ones(len(T), bool))
+        actual = cost_s - new_cost
+        rho_q = np.where(pred > 0, actual / np.where(pred > 0, pred, 1.0), -1.0)
+        accept = (actual > 0) & (rho_q > 1e-3)
+        an = accept[sub.node_track]
+        upd = nodes[an]
+        x[upd], f[upd], df[upd] = x_new[an], f_new[an], df_new[an]
+        # Ceres' LM trust-region update, as a damping factor lam = 1 / radius
+        la, nua = lam[T], nu[T]
+        la[accept] *= np.maximum(1.0 / 3.0, 1.0 - (2.0 * rho_q[accept] - 1.0) ** 3)
+        nua[accept] = 2.0
+        la[~accept] *= nua[~accept]
+        nua[~accept] *= 2.0
+        lam[T], nu[T] = la, nua
+        iters[T] += 1
+        cost[T] = np.where(accept, new_cost, cost_s)
+        # convergence per track (Ceres' parameter and function tolerances)
+        nt = len(T)
+        step_norm = np.sqrt(np.bincount(sub.node_track, weights=(dx ** 2).sum(1), minlength=nt))
+        x_norm = np.sqrt(np.bincount(sub.node_track, weights=(x[nodes] ** 2).sum(1), minlength=nt))
+        conv = accept & (step_norm <= ptol * (x_norm + ptol))
+        if ftol > 0:
+            conv |= accept & (actual <= ftol * np.maximum(cost_s, 1e-300))
+        conv |= la > 1e16
+        active[T[conv]] = False
+    return x, iters, cost0, cost
+
+
 # --------------------------------------------------------------------------------------
 # Keypoint adjustment
 # --------------------------------------------------------------------------------------
@@ -418,99 +541,21 @@ def keypoint_adjustment(keypoints: Mapping[str, np.ndarray],
     emask = has_patch[ea] & has_patch[eb]
     ea, eb, score = ea[emask], eb[emask], score[emask]
     etrack = node_track[ea]
-    loss = make_loss(c.loss)
 
-    f, df, _ = features.interpolate(pid_safe, x0)
-    f = f.astype(np.float64)
-    df = df.astype(np.float64)
     if c.weight_by == "score":
         w = score.astype(np.float64)
     elif c.weight_by == "sim":
-        w = np.clip(np.einsum("ec,ec->e", f[ea], f[eb]), 0.0, 1.0)
+        f_init, _, _ = features.interpolate(pid_safe, x0, grad=False)
+        w = np.clip(np.einsum("ec,ec->e", f_init[ea], f_init[eb]), 0.0, 1.0).astype(np.float64)
     else:
         w = np.ones(len(ea))
+    # prior 0.5 * mu_i * |x_i - x0_i|^2, mu_i = prior_weight * (summed weight of the
+    # residuals of keypoint i), so that it is relative to how many terms constrain x_i
+    wdeg = np.bincount(np.concatenate([ea, eb]), weights=np.concatenate([w, w]), minlength=k)
+    mu = float(c.prior_weight) * wdeg * free
 
-    layout = _BlockLayout(node_track, free, t_count)
-    idx_ab = layout.flat_index(ea, eb, etrack)
-    idx_aa = layout.flat_index(ea, ea, etrack)
-    idx_bb = layout.flat_index(eb, eb, etrack)
-    idx_ba = layout.flat_index(eb, ea, etrack)
-    lo, hi = x0 - float(c.bound), x0 + float(c.bound)
-    fa_sign = free[:, None, None].astype(np.float64)
-
-    def edge_terms(fv, e_sel):
-        r = fv[ea[e_sel]] - fv[eb[e_sel]]
-        s = np.einsum("ec,ec->e", r, r)
-        rho, drho = loss(s)
-        return r, w[e_sel] * rho, w[e_sel] * drho
-
-    def track_cost(fv, e_sel):
-        _, cost_e, _ = edge_terms(fv, e_sel)
-        return np.bincount(etrack[e_sel], weights=cost_e, minlength=t_count)
-
-    all_edges = np.ones(len(ea), bool)
-    cost = track_cost(f, all_edges)
-    cost0 = cost.copy()
-    x = x0.copy()
-    lam = np.full(t_count, 1e-4)
-    nu = np.full(t_count, 2.0)
-    active = layout.n_free > 0
-    iters = np.zeros(t_count, np.int64)
-    ftol, ptol = float(c.function_tolerance), float(c.parameter_tolerance)
-    it = 0
-    for it in range(int(c.max_iterations)):
-        if not active.any():
-            break
-        e_sel = active[etrack]
-        r, _, irls = edge_terms(f, e_sel)
-        a, b = ea[e_sel], eb[e_sel]
-        ja = df[a] * fa_sign[a]
-        jb = -df[b] * fa_sign[b]
-        wi = irls[:, None, None]
-        haa = wi * np.einsum("eci,ecj->eij", ja, ja)
-        hbb = wi * np.einsum("eci,ecj->eij", jb, jb)
-        hab = wi * np.einsum("eci,ecj->eij", ja, jb)
-        idx = np.concatenate([idx_aa[e_sel], idx_bb[e_sel], idx_ab[e_sel], idx_ba[e_sel]]).ravel()
-        val = np.concatenate([haa, hbb, hab, hab.transpose(0, 2, 1)]).ravel()
-        ok = idx >= 0
-        hflat = np.bincount(idx[ok], weights=val[ok], minlength=layout.total)
-        ga = irls[:, None] * np.einsum("eci,ec->ei", ja, r)
-        gb = irls[:, None] * np.einsum("eci,ec->ei", jb, r)
-        ab = np.concatenate([a, b])
-        gab = np.concatenate([ga, gb])
-        g_node = np.stack([np.bincount(ab, weights=gab[:, 0], minlength=k),
-                           np.bincount(ab, weights=gab[:, 1], minlength=k)], axis=1)
-
-        step = _solve_blocks(layout, hflat, g_node, lam, active)
-        x_new = np.where(free[:, None], np.clip(x + step, lo, hi), x)
-        dx = x_new - x
-        act_nodes = active[node_track] & free
-        f_new, df_new = f.copy(), df.copy()
-        fi, dfi, _ = features.interpolate(pid_safe[act_nodes], x_new[act_nodes])
-        f_new[act_nodes], df_new[act_nodes] = fi, dfi
-        new_cost = np.where(active, track_cost(f_new, e_sel), cost)
-        pred = _predicted_decrease(layout, hflat, g_node, dx, t_count, active)
-        actual = cost - new_cost
-        rho_q = np.where(pred > 0, actual / np.where(pred > 0, pred, 1.0), -1.0)
-        accept = active & (actual > 0) & (rho_q > 1e-3)
-        reject = active & ~accept
-        an = accept[node_track]
-        x[an], f[an], df[an] = x_new[an], f_new[an], df_new[an]
-        # Ceres' LM trust-region update, as a damping factor lam = 1 / radius
-        lam[accept] *= np.maximum(1.0 / 3.0, 1.0 - (2.0 * rho_q[accept] - 1.0) ** 3)
-        nu[accept] = 2.0
-        lam[reject] *= nu[reject]
-        nu[reject] *= 2.0
-        iters[active] += 1
-        # convergence per track
-        step_norm = np.sqrt(np.bincount(node_track, weights=(dx ** 2).sum(1), minlength=t_count))
-        x_norm = np.sqrt(np.bincount(node_track, weights=(x ** 2).sum(1), minlength=t_count))
-        conv = accept & (step_norm <= ptol * (x_norm + ptol))
-        if ftol > 0:
-            conv |= accept & (actual <= ftol * np.maximum(cost, 1e-300))
-        conv |= lam > 1e16
-        cost = np.where(accept, new_cost, cost)
-        active &= ~conv
+    x, iters, cost0, cost = _solve_tracks(x0, float(c.bound), free, node_track, t_count, ea, eb,
+                                          w, mu, pid_safe, features, make_loss(c.loss), c)
 
     disp = np.linalg.norm(x - x0, axis=1)
     moved = free
@@ -528,7 +573,7 @@ def keypoint_adjustment(keypoints: Mapping[str, np.ndarray],
         "fraction_at_bound": float(at_bound.mean()) if moved.any() else 0.0,
         "initial_cost": float(cost0.sum()),
         "final_cost": float(cost.sum()),
-        "iterations": int(it + 1),
+        "iterations": int(iters.max()),
         "mean_track_iterations": float(iters.mean()),
         "time_s": time.perf_counter() - t0,
     })

@@ -12,7 +12,30 @@ from dataclasses import dataclass
 import numpy as np
 
 BOX, CYLINDER, ELLIPSOID = 0, 1, 2
+CONVEX = 10  # kinds >= CONVEX: convex polyhedron SHAPES[kind - CONVEX] scaled by the half extents
 NUM_PARAMS = 6
+
+
+def _trapezoid(front: float, rear: float, side: float):
+    """Cabin-like prism in the unit cube: faces slope in by front/rear/side per unit height."""
+    return [(-1, 0, rear, 1 - rear), (1, 0, front, 1 - front), (0, -1, side, 1 - side),
+            (0, 1, side, 1 - side), (0, 0, -1, 1), (0, 0, 1, 1)], [0, 1, 2, 3, 4, 5]
+
+
+def _gable():
+    """Triangular roof prism: ridge along local x at z = +1, eaves at z = -1, y = +-1."""
+    return [(-1, 0, 0, 1), (1, 0, 0, 1), (0, -1, 0.5, 0.5), (0, 1, 0.5, 0.5), (0, 0, -1, 1)], [0, 1, 5, 5, 4]
+
+
+#: Convex shapes in normalised coordinates (planes n . p <= d for p in [-1, 1]^3) and,
+#: per plane, the box face (0..5: -x, +x, -y, +y, -z, +z) whose texture mapping it uses.
+SHAPES = {"sedan_cabin": _trapezoid(0.32, 0.2, 0.08), "van_cabin": _trapezoid(0.16, 0.02, 0.04),
+          "gable": _gable()}
+SHAPE_KIND = {name: CONVEX + i for i, name in enumerate(SHAPES)}
+SHAPE_PLANES = [np.array(p, np.float32) for p, _ in SHAPES.values()]
+SHAPE_FACES = np.full((len(SHAPES), 8), 5, np.int8)
+for _i, (_, _faces) in enumerate(SHAPES.values()):
+    SHAPE_FACES[_i, :len(_faces)] = _faces
 
 
 def rot_z(yaw: float) -> np.ndarray:

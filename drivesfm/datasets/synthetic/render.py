@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...sequence import Camera
-from .prims import BOX, CYLINDER, ELLIPSOID, Prims
+from .prims import BOX, CONVEX, CYLINDER, SHAPE_PLANES, Prims
 
 F32 = np.float32
 NEAR = 0.05
@@ -124,6 +124,8 @@ class RayCaster:
                 t, f = _box(o, lx, ly, lz, h)
             elif kind == CYLINDER:
                 t, f = _cylinder(o, lx, ly, lz, h)
+            elif kind >= CONVEX:
+                t, f = _convex(o, lx, ly, lz, h, SHAPE_PLANES[kind - CONVEX])
             else:
                 t, f = _ellipsoid(o, lx, ly, lz, h)
             zb = depth[y0:y1, x0:x1]
@@ -189,3 +191,24 @@ def _ellipsoid(o, lx, ly, lz, h):
         t = (-b - np.sqrt(np.maximum(disc, 0))) / a
     ok = (disc >= 0) & (t > NEAR)
     return np.where(ok, t, F32(np.inf)), None
+
+
+def _convex(o, lx, ly, lz, h, planes):
+    """Ray vs convex polyhedron {p : n_k . (p / h) <= d_k}; face = index of the entry plane."""
+    tn = np.full(lx.shape, -np.inf, F32)
+    tf = np.full(lx.shape, np.inf, F32)
+    face = np.zeros(lx.shape, np.int8)
+    for k, (nx, ny, nz, d) in enumerate(planes):
+        a0, a1, a2 = nx / h[0], ny / h[1], nz / h[2]
+        denom = a0 * lx + a1 * ly + a2 * lz
+        num = F32(d - (a0 * o[0] + a1 * o[1] + a2 * o[2]))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = num / denom
+        enter = (denom < 0) & (t > tn)
+        tn = np.where(enter, t, tn)
+        face[enter] = k
+        tf = np.where(denom > 0, np.minimum(tf, t), tf)
+        if num < 0:  # outside this plane: rays parallel to it miss
+            tf = np.where(denom == 0, F32(-np.inf), tf)
+    ok = (tn <= tf) & (tn > NEAR)
+    return np.where(ok, tn, F32(np.inf)), face

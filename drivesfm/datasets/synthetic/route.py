@@ -1,22 +1,25 @@
-"""The camera's route: straights, a 90 degree left turn and a U-turn back along the same street.
+"""The camera's route, modelled on KITTI-360 drive 0000 frames 2130-2540.
 
-World frame: x east, y north, z up, ground at z = 0, right-hand traffic with
-3.5 m lanes (a car drives 1.75 m right of a street's centre line).
+That reference drive (309.7 m, 411 frames) goes ~55 m along a street, makes a U-turn
+(a veer to the right, then a left loop) and comes back along the same street in
+the other lane, past its start, for ~170 m, then turns left (~100 degrees) into a
+cross street for ~35 m. Here, in a world frame with x east, y north, z up, ground
+z = 0 and right-hand traffic in 3 m lanes (a car drives 1.5 m right of a
+street's centre line), the route for a total length ``L`` is:
 
-The route, for a total length ``L = (num_frames - 1) * frame_spacing``:
+1. east along street A (centre line y = 0) for ``S1``, starting at x = 0;
+2. a U-turn in A's intersection with street C (x = const): a right veer of radius
+   ``UTURN_VEER_RADIUS``, a left loop of radius ``uturn_radius``, a right veer back,
+   ending in A's other lane heading west;
+3. west along A for ``S2`` (back past the start);
+4. a 90 degree left turn of radius ``turn_radius`` into street B (x = const), heading south;
+5. south along B for ``S3``.
 
-1. east along street A (centre line y = 0) for ``S1``;
-2. a 90 degree left turn of radius ``turn_radius`` into street B (heading north);
-3. north along B for ``S2``;
-4. a U-turn in B's intersection with street C ("lollipop": a short right veer, a
-   left arc of radius ``uturn_radius``, a right veer back) that ends in B's other lane;
-5. south along B, back past the frames of step 3 and across street A, for ``S3``.
-
-The arcs have fixed radii (they are what a car can drive); only the straights
-scale with ``L``: ``S1, S2, S3 = 0.38, 0.24, 0.38 * (L - arcs)`` with each at least
-``MIN_STRAIGHT`` m, so ~150 frames (112 m) still hold a straight, the turn and the
-U-turn; the full 411 frames (307.5 m) give straights of about 96, 60 and 96 m.
-A sequence shorter than the arcs is the first ``L`` metres of that minimal route.
+The arcs have fixed radii (what a car can drive); only the straights scale with
+``L``: ``S1, S2, S3 = FRACTIONS * (L - arcs)`` (0.22, 0.64, 0.14, as in the reference),
+each at least ``MIN_STRAIGHT``. A route that the minimum straights make longer than
+``L`` is cut at ``L`` (so 150 frames = 111.75 m still hold a straight, the U-turn, the
+way back past the start and the turn); 411 frames give straights of ~53, 155, 34 m.
 """
 from __future__ import annotations
 
@@ -25,11 +28,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-LANE = 3.5
-FRACTIONS = (0.38, 0.24, 0.38)
-MIN_STRAIGHT = 12.0
+LANE = 3.0
+FRACTIONS = (0.22, 0.64, 0.14)
+MIN_STRAIGHT = 10.0
 UTURN_VEER_RADIUS = 8.0
 STEP = 0.05  # m, sampling of the dense centre-line polyline
+RUN_ON = 40.0  # m of straight past the route end (where the lead car drives on)
 
 
 def _segments_xy(segments, start=(0.0, 0.0), heading=0.0, step=STEP):
@@ -63,11 +67,15 @@ def _uturn_segments(alpha: float, radius: float):
             ("arc", UTURN_VEER_RADIUS, -alpha)]
 
 
+def uturn_length(alpha: float, radius: float) -> float:
+    return radius * (np.pi + 2 * alpha) + 2 * UTURN_VEER_RADIUS * alpha
+
+
 def solve_uturn(radius: float, offset: float = LANE) -> float:
-    """Veer angle alpha such that the lollipop U-turn ends ``offset`` m to the left."""
+    """Veer angle alpha such that the U-turn ends ``offset`` m to the left of where it began."""
     def lateral(alpha):
-        _, x, _, _ = _segments_xy(_uturn_segments(alpha, radius), heading=np.pi / 2)
-        return -x[-1] - offset  # heading north: left is -x
+        _, _, y, _ = _segments_xy(_uturn_segments(alpha, radius), heading=0.0)
+        return y[-1] - offset
 
     if lateral(0.0) <= 0:  # a plain semicircle is not wider than the offset
         return 0.0
@@ -76,24 +84,24 @@ def solve_uturn(radius: float, offset: float = LANE) -> float:
 
 @dataclass
 class Route:
-    """The dense centre-line of the camera path and the streets it implies."""
+    """The dense centre line of the camera path and the street positions it implies."""
 
     s: np.ndarray  # arc length samples (m)
     x: np.ndarray
     y: np.ndarray
     heading: np.ndarray  # rad, 0 = east, counter-clockwise
-    length: float  # requested route length (the dense line extends a little past it)
-    street_b_x: float  # centre line of street B (x = const, north-south)
-    street_c_y: float  # centre line of street C (y = const, east-west)
+    length: float  # requested route length (the dense line runs RUN_ON m further)
+    street_c_x: float  # street C (north-south) where the U-turn is
+    street_b_x: float  # street B (north-south) the route turns into
     straights: tuple
     turn_radius: float
     uturn_radius: float
     uturn_alpha: float
-    uturn_start_s: float
-    uturn_end_s: float
+    uturn_span: tuple  # (s0, s1) of the U-turn
+    turn_span: tuple  # (s0, s1) of the 90 degree turn
 
     def at(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Position and heading at arc length(s) ``s``; linear extrapolation past the ends."""
+        """Position and heading at arc length(s) ``s``; straight extrapolation past the ends."""
         s = np.asarray(s, dtype=float)
         x = np.interp(s, self.s, self.x)
         y = np.interp(s, self.s, self.y)
@@ -105,36 +113,37 @@ class Route:
                 y = np.where(end, self.y[idx] + ds * np.sin(self.heading[idx]), y)
         return x, y, h
 
-    def distance_to(self, px, py, s_range=None) -> np.ndarray:
-        """Distance of points to the route's dense centre line (optionally a sub-range of s)."""
-        sel = slice(None)
-        if s_range is not None:
-            sel = (self.s >= s_range[0]) & (self.s <= s_range[1])
-        rx, ry = self.x[sel][::4], self.y[sel][::4]
-        px, py = np.atleast_1d(px), np.atleast_1d(py)
+    def curvature(self) -> np.ndarray:
+        return np.gradient(self.heading, self.s)
+
+    def distance_to(self, px, py) -> np.ndarray:
+        """Distance of points to the dense centre line (up to ``length + RUN_ON``)."""
+        rx, ry = self.x[::4], self.y[::4]
+        px, py = np.atleast_1d(px).astype(float), np.atleast_1d(py).astype(float)
         out = np.full(px.shape, np.inf)
-        for i in range(0, len(rx), 512):
-            d = np.hypot(px[:, None] - rx[None, i:i + 512], py[:, None] - ry[None, i:i + 512])
+        for i in range(0, len(rx), 1024):
+            d = np.hypot(px[:, None] - rx[None, i:i + 1024], py[:, None] - ry[None, i:i + 1024])
             out = np.minimum(out, d.min(axis=1))
         return out
 
 
-def build_route(length: float, turn_radius: float = 10.0, uturn_radius: float = 6.0) -> Route:
+def build_route(length: float, turn_radius: float = 15.0, uturn_radius: float = 6.0) -> Route:
     """The route of the module docstring for a total length ``length`` (m)."""
     alpha = solve_uturn(uturn_radius)
-    arcs = np.pi / 2 * turn_radius + uturn_radius * (np.pi + 2 * alpha) + 2 * UTURN_VEER_RADIUS * alpha
-    rest = max(length - arcs, 0.0)
-    s1, s2, s3 = (max(MIN_STRAIGHT, f * rest) for f in FRACTIONS)
-    s3 = max(MIN_STRAIGHT, length - arcs - s1 - s2)  # = 0.38 * rest unless clamped
-    segs = [("line", s1), ("arc", turn_radius, np.pi / 2), ("line", s2),
-            *_uturn_segments(alpha, uturn_radius), ("line", s3 + 30.0)]  # +30 m: lead car runs on
+    lu = uturn_length(alpha, uturn_radius)
+    lt = np.pi / 2 * turn_radius
+    rest = max(length - lu - lt, 0.0)
+    s1, s2, _ = (max(MIN_STRAIGHT, f * rest) for f in FRACTIONS)
+    s3 = max(MIN_STRAIGHT, length - lu - lt - s1 - s2)  # = 0.14 * rest unless clamped
+    segs = [("line", s1), *_uturn_segments(alpha, uturn_radius), ("line", s2),
+            ("arc", turn_radius, np.pi / 2), ("line", s3 + RUN_ON)]
     s, x, y, h = _segments_xy(segs, start=(0.0, -LANE / 2), heading=0.0)
-    street_b_x = s1 + turn_radius - LANE / 2
-    us0 = s1 + np.pi / 2 * turn_radius + s2
-    us1 = us0 + uturn_radius * (np.pi + 2 * alpha) + 2 * UTURN_VEER_RADIUS * alpha
-    # Street C's centre line goes through the centre of the U-turn circle, so the
-    # circle lies in the intersection of B and C (radius 6 m: inside the 11 m roads).
-    mid = int(np.searchsorted(s, us0 + UTURN_VEER_RADIUS * alpha + uturn_radius * (np.pi / 2 + alpha)))
-    street_c_y = y[mid] + uturn_radius * np.cos(h[mid])
-    return Route(s, x, y, h, float(length), float(street_b_x), float(street_c_y), (s1, s2, s3),
-                 turn_radius, uturn_radius, float(alpha), float(us0), float(us1))
+    # Street C's centre line goes through the centre of the U-turn loop, so the loop
+    # lies in the intersection of A and C (radius 6 m: within the two 10 m roads and corners).
+    mid = int(np.searchsorted(s, s1 + UTURN_VEER_RADIUS * alpha + uturn_radius * (np.pi / 2 + alpha)))
+    street_c_x = float(x[mid] - uturn_radius * np.sin(h[mid]))  # loop centre (heading north there)
+    t0 = s1 + lu + s2
+    end_turn = int(np.searchsorted(s, t0 + lt))
+    street_b_x = float(x[end_turn] + LANE / 2)  # heading south, the lane is west of the centre
+    return Route(s, x, y, h, float(length), street_c_x, street_b_x, (s1, s2, s3),
+                 float(turn_radius), float(uturn_radius), float(alpha), (s1, s1 + lu), (t0, t0 + lt))

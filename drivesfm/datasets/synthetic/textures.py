@@ -12,71 +12,76 @@ from __future__ import annotations
 import numpy as np
 
 F32 = np.float32
-_M1, _M2, _M3 = np.uint32(0x8DA6B343), np.uint32(0xD8163841), np.uint32(0xCB1AB31F)
-_MIX1, _MIX2 = np.uint32(0x85EBCA6B), np.uint32(0xC2B2AE35)
+_BITS = 10
+_N = 1 << _BITS
+_MASK = _N - 1
+#: The lattice of random values every texture reads (fixed, independent of any config seed).
+_TABLE = np.random.default_rng(0x5EED).random(_N * _N, dtype=np.float32)
 
 
-def _seed_u32(seed) -> np.uint32 | np.ndarray:
-    if np.isscalar(seed):
-        return np.uint32((int(seed) * 0x9E3779B1 + 0x7F4A7C15) & 0xFFFFFFFF)
-    return (np.asarray(seed).astype(np.int64) * 0x9E3779B1 + 0x7F4A7C15).astype(np.uint32)
+def _offsets(seed):
+    """Per-seed offsets (int32) into the random table; seed may be an int or an int array."""
+    h = (np.asarray(seed, dtype=np.int64) * 0x9E3779B1) & 0xFFFFFFFF
+    return ((h >> 7) & _MASK).astype(np.int32), ((h >> 19) & _MASK).astype(np.int32)
 
 
-def _mix(h: np.ndarray) -> np.ndarray:
-    h = h ^ (h >> np.uint32(16))
-    h = h * _MIX1
-    h = h ^ (h >> np.uint32(13))
-    h = h * _MIX2
-    return h ^ (h >> np.uint32(16))
+def hash2(ix, iy, seed) -> np.ndarray:
+    """Uniform [0, 1) float32 per integer lattice point (ix, iy) and seed.
 
-
-def hash2(ix: np.ndarray, iy: np.ndarray, seed) -> np.ndarray:
-    """Uniform [0, 1) float32 per integer lattice point (ix, iy) and seed."""
-    h = ix.astype(np.int64).astype(np.uint32) * _M1 ^ iy.astype(np.int64).astype(np.uint32) * _M2
-    h = _mix(h ^ _seed_u32(seed))
-    return (h >> np.uint32(8)).astype(F32) * F32(1.0 / 16777216.0)
+    A lookup in a fixed 1024 x 1024 random table, shifted by a per-seed offset
+    (so the values of one seed repeat every 1024 cells)."""
+    ox, oy = _offsets(seed)
+    ix = (np.asarray(ix).astype(np.int32) + ox) & _MASK
+    iy = (np.asarray(iy).astype(np.int32) + oy) & _MASK
+    return np.take(_TABLE, (iy << _BITS) | ix)
 
 
 def hash3(ix, iy, iz, seed) -> np.ndarray:
-    h = (ix.astype(np.int64).astype(np.uint32) * _M1 ^ iy.astype(np.int64).astype(np.uint32) * _M2
-         ^ iz.astype(np.int64).astype(np.uint32) * _M3)
-    h = _mix(h ^ _seed_u32(seed))
-    return (h >> np.uint32(8)).astype(F32) * F32(1.0 / 16777216.0)
+    iz = np.asarray(iz).astype(np.int32)
+    return hash2(np.asarray(ix).astype(np.int32) + 331 * iz, np.asarray(iy).astype(np.int32) + 719 * iz, seed)
 
 
 def _smooth(t):
     return t * t * (F32(3.0) - F32(2.0) * t)
 
 
-def value_noise2(x: np.ndarray, y: np.ndarray, seed) -> np.ndarray:
-    """Smooth value noise on a unit lattice, values in [0, 1], mean 0.5."""
-    xf, yf = np.floor(x), np.floor(y)
-    sx, sy = _smooth((x - xf).astype(F32)), _smooth((y - yf).astype(F32))
-    ix, iy = xf.astype(np.int64), yf.astype(np.int64)
-    a = hash2(ix, iy, seed)
-    b = hash2(ix + 1, iy, seed)
-    c = hash2(ix, iy + 1, seed)
-    d = hash2(ix + 1, iy + 1, seed)
+def _lattice(x, ox):
+    xf = np.floor(x)
+    s = _smooth((x - xf).astype(F32))
+    i0 = (xf.astype(np.int32) + ox) & _MASK
+    return i0, (i0 + 1) & _MASK, s
+
+
+def _noise2(x, y, ox, oy):
+    x0, x1, sx = _lattice(x, ox)
+    y0, y1, sy = _lattice(y, oy)
+    y0 <<= _BITS
+    y1 <<= _BITS
+    a = np.take(_TABLE, y0 | x0)
+    b = np.take(_TABLE, y0 | x1)
+    c = np.take(_TABLE, y1 | x0)
+    d = np.take(_TABLE, y1 | x1)
     ab = a + (b - a) * sx
     cd = c + (d - c) * sx
     return ab + (cd - ab) * sy
 
 
+def _noise3(x, y, z, ox, oy):
+    zf = np.floor(z)
+    sz = _smooth((z - zf).astype(F32))
+    iz = zf.astype(np.int32)
+    n0 = _noise2(x, y, ox + 331 * iz, oy + 719 * iz)
+    n1 = _noise2(x, y, ox + 331 * (iz + 1), oy + 719 * (iz + 1))
+    return n0 + (n1 - n0) * sz
+
+
+def value_noise2(x: np.ndarray, y: np.ndarray, seed) -> np.ndarray:
+    """Smooth value noise on a unit lattice, values in [0, 1], mean 0.5."""
+    return _noise2(x, y, *_offsets(seed))
+
+
 def value_noise3(x, y, z, seed) -> np.ndarray:
-    xf, yf, zf = np.floor(x), np.floor(y), np.floor(z)
-    sx, sy, sz = (_smooth((v - vf).astype(F32)) for v, vf in ((x, xf), (y, yf), (z, zf)))
-    ix, iy, iz = xf.astype(np.int64), yf.astype(np.int64), zf.astype(np.int64)
-    out = None
-    for dz, wz in ((0, F32(1) - sz), (1, sz)):
-        c00 = hash3(ix, iy, iz + dz, seed)
-        c10 = hash3(ix + 1, iy, iz + dz, seed)
-        c01 = hash3(ix, iy + 1, iz + dz, seed)
-        c11 = hash3(ix + 1, iy + 1, iz + dz, seed)
-        a = c00 + (c10 - c00) * sx
-        b = c01 + (c11 - c01) * sx
-        layer = (a + (b - a) * sy) * wz
-        out = layer if out is None else out + layer
-    return out
+    return _noise3(x, y, z, *_offsets(seed))
 
 
 def band_weight(wavelength: float, footprint: np.ndarray) -> np.ndarray:
@@ -84,30 +89,36 @@ def band_weight(wavelength: float, footprint: np.ndarray) -> np.ndarray:
     return np.clip(F32(wavelength) / footprint - F32(1.0), F32(0.0), F32(1.0))
 
 
-def fbm2(x, y, seed, footprint, wavelengths, amplitudes) -> np.ndarray:
-    """Zero-mean sum of value-noise octaves, each faded out below the pixel footprint."""
-    out = np.zeros(np.shape(x), F32)
+def _fbm(coords, seed, footprint, wavelengths, amplitudes, noise):
+    out = np.zeros(np.shape(coords[0]), F32)
+    ox, oy = _offsets(seed)
+    scalar_seed = np.ndim(ox) == 0
     for k, (lam, amp) in enumerate(zip(wavelengths, amplitudes)):
         w = band_weight(lam, footprint)
-        if not np.any(w > 0):
+        live = w > 0
+        nlive = np.count_nonzero(live)
+        if nlive == 0:
             continue
-        inv = 1.0 / lam
-        n = value_noise2(x * inv + 17.31 * k, y * inv - 9.73 * k, (seed * 31 + k) & 0x7FFFFFFF)
-        out += F32(amp) * w * (n - F32(0.5))
+        inv = F32(1.0 / lam)
+        oxk, oyk = ox + 397 * (k + 1), oy + 613 * (k + 1)
+        if nlive < 0.6 * live.size:  # evaluate only where the octave is visible
+            idx = np.nonzero(live)[0]
+            c = [v[idx] * inv for v in coords]
+            if not scalar_seed:
+                oxk, oyk = oxk[idx], oyk[idx]
+            out[idx] += F32(amp) * w[idx] * (noise(*c, oxk, oyk) - F32(0.5))
+        else:
+            out += F32(amp) * w * (noise(*[v * inv for v in coords], oxk, oyk) - F32(0.5))
     return out
+
+
+def fbm2(x, y, seed, footprint, wavelengths, amplitudes) -> np.ndarray:
+    """Zero-mean sum of value-noise octaves, each faded out below the pixel footprint."""
+    return _fbm((x, y), seed, footprint, wavelengths, amplitudes, _noise2)
 
 
 def fbm3(x, y, z, seed, footprint, wavelengths, amplitudes) -> np.ndarray:
-    out = np.zeros(np.shape(x), F32)
-    for k, (lam, amp) in enumerate(zip(wavelengths, amplitudes)):
-        w = band_weight(lam, footprint)
-        if not np.any(w > 0):
-            continue
-        inv = 1.0 / lam
-        n = value_noise3(x * inv + 5.1 * k, y * inv - 3.7 * k, z * inv + 1.3 * k,
-                         (seed * 37 + k) & 0x7FFFFFFF)
-        out += F32(amp) * w * (n - F32(0.5))
-    return out
+    return _fbm((x, y, z), seed, footprint, wavelengths, amplitudes, _noise3)
 
 
 def _pulse_integral(x, period, a, b):
@@ -140,3 +151,22 @@ def step(x, edge, footprint) -> np.ndarray:
 def cell_hash(u, v, period_u, period_v, seed, offset_u=0.0, offset_v=0.0) -> np.ndarray:
     """Uniform [0,1) per grid cell of size (period_u, period_v)."""
     return hash2(np.floor((u - offset_u) / period_u), np.floor((v - offset_v) / period_v), seed)
+
+
+def decals(u, v, seed, footprint, cell=(1.2, 0.9), prob=0.35, size=(0.12, 0.6)):
+    """Sparse rectangles (posters, stains, patches): coverage in [0, 1] and a value in [0, 1).
+
+    Each ``cell`` holds, with probability ``prob``, one rectangle of random size in
+    ``size`` (m) at a random place inside the cell; edges are box-filtered.
+    """
+    cu, cv = F32(cell[0]), F32(cell[1])
+    iu, iv = np.floor(u / cu), np.floor(v / cv)
+    h0 = hash2(iu, iv, seed)
+    w = F32(size[0]) + (F32(size[1]) - F32(size[0])) * hash2(iu, iv, seed + 1)
+    h = F32(size[0]) + (F32(size[1]) - F32(size[0])) * hash2(iu, iv, seed + 2)
+    w, h = np.minimum(w, cu * 0.9), np.minimum(h, cv * 0.9)
+    u0 = (cu - w) * hash2(iu, iv, seed + 3)
+    v0 = (cv - h) * hash2(iu, iv, seed + 4)
+    lu, lv = u - iu * cu, v - iv * cv
+    cover = pulse(lu, np.inf, u0, u0 + w, footprint) * pulse(lv, np.inf, v0, v0 + h, footprint)
+    return cover * (h0 < prob), hash2(iu, iv, seed + 5)

@@ -1,0 +1,2 @@
+# No featuremetric refinement: keypoints and reconstruction are passed through unchanged.
+enabled: false

@@ -1,0 +1,81 @@
+segment:
+  backend: labels
+  classes:
+  - person
+  - rider
+  - car
+  - truck
+  - bus
+  - train
+  - motorcycle
+  - bicycle
+  dilation: 3
+  onnx: null
+dataset:
+  name: synthetic
+  seed: 0
+  num_frames: 150
+features:
+  max_num_features: 2048
+  first_octave: 0
+  num_octaves: 4
+  octave_resolution: 3
+  peak_threshold: 0.0066667
+  edge_threshold: 10.0
+  upright: false
+  num_threads: 2
+matching:
+  max_ratio: 0.8
+  max_distance: 0.7
+  cross_check: true
+  verification:
+    min_num_inliers: 15
+    max_error: 4.0
+    confidence: 0.999
+    min_num_trials: 100
+    max_num_trials: 10000
+    min_inlier_ratio: 0.25
+mapper:
+  init_max_forward_motion: 1.0
+  init_min_tri_angle: 4.0
+  init_min_num_inliers: 100
+  init_num_trials: 200
+  abs_pose_min_num_inliers: 30
+  abs_pose_max_error: 12.0
+  filter_max_reproj_error: 4.0
+  min_num_matches: 15
+  min_model_size: 3
+  multiple_models: true
+  max_num_models: 50
+  ba_local_num_images: 6
+  ba_global_max_num_iterations: 50
+  ba_local_max_num_iterations: 25
+  refine_intrinsics: false
+  num_threads: 2
+variants:
+  baseline:
+    label: Baseline
+    pairs:
+      method: exhaustive
+      k: null
+    keypoints: all
+  temporal:
+    label: +temporal
+    pairs:
+      method: window
+      k: 5
+    keypoints: all
+  semantic:
+    label: +temporal+semantic
+    pairs:
+      method: window
+      k: 5
+    keypoints: static
+seed: 0
+temporal:
+  k: 5
+evaluation:
+  min_frames: 3
+  rpe_delta: 1
+report:
+  title: Temporal matching and semantic masking for monocular SfM
