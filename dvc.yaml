@@ -73,6 +73,21 @@ stages:
       outs:
         - matches/${key}
 
+  refine_keypoints:
+    foreach: ${variants}
+    do:
+      cmd: python -m stages.refine_keypoints ${key}
+      deps:
+        - stages/refine_keypoints.py
+        - drivesfm/refinement
+        - data/sequence
+        - features/${item.keypoints}
+        - matches/${key}
+      params:
+        - refine
+      outs:
+        - features/refined/${key}
+
   map:
     foreach: ${variants}
     do:
@@ -81,13 +96,27 @@ stages:
         - stages/map.py
         - drivesfm/mapping.py
         - data/sequence
-        - features/${item.keypoints}
+        - features/refined/${key}
         - matches/${key}
       params:
         - mapper
         - seed
       outs:
-        - models/${key}
+        - models/mapped/${key}
+
+  refine_bundle:
+    foreach: ${variants}
+    do:
+      cmd: python -m stages.refine_bundle ${key}
+      deps:
+        - stages/refine_bundle.py
+        - drivesfm/refinement
+        - data/sequence
+        - models/mapped/${key}
+      params:
+        - refine
+      outs:
+        - models/refined/${key}
 
   evaluate:
     foreach: ${variants}
@@ -97,7 +126,8 @@ stages:
         - stages/evaluate.py
         - drivesfm/evaluation.py
         - data/sequence/poses.txt
-        - models/${key}
+        - models/mapped/${key}
+        - models/refined/${key}
         - pairs/${key}/summary.json
       params:
         - evaluation

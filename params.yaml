@@ -52,6 +52,61 @@ mapper:
   ba_local_max_num_iterations: 25
   refine_intrinsics: false
   num_threads: 2
+refine:
+  enabled: true
+  dense_features:
+    backend: filters
+    max_edge: 1600
+    patch_size: 16
+    dtype: half
+    l2_normalize: true
+    interpolation: bicubic
+    filters:
+      sigmas:
+      - 1.0
+      - 2.0
+      - 4.0
+    onnx:
+      path: null
+      input: image
+      output: descriptors
+      num_threads: 2
+  KA:
+    apply: true
+    strategy: featuremetric
+    bound: 4.0
+    loss:
+      name: cauchy
+      params:
+      - 0.25
+    weight_by: score
+    max_iterations: 100
+    function_tolerance: 0.0
+    parameter_tolerance: 1.0e-05
+    split_in_subproblems: true
+    max_kps_per_problem: 50
+    min_track_length: 2
+    prior_weight: 0.01
+  BA:
+    apply: true
+    strategy: feature_reference
+    loss:
+      name: cauchy
+      params:
+      - 0.25
+    max_iterations: 100
+    function_tolerance: 0.001
+    parameter_tolerance: 1.0e-08
+    refine_extrinsics: true
+    refine_intrinsics: false
+    min_track_length: 2
+    prior_weight: 0.0
+    references:
+      loss:
+        name: cauchy
+        params:
+        - 0.25
+      iters: 100
 variants:
   baseline:
     label: Baseline

@@ -6,6 +6,7 @@ defaults:
   - features: sift
   - matching: mnn_ransac
   - mapper: forward
+  - refine: default
   - variants: ablation
   - _self_
 

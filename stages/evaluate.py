@@ -1,8 +1,9 @@
 """Stage ``evaluate@<variant>``: Sim(3)-aligned ATE and RPE with evo.
 
-Writes the DVC metrics file ``metrics/<variant>.json`` and ``eval/<variant>/``
-(``trajectory.txt``: aligned estimate in the poses.txt format, ``frames.csv``:
-per-frame errors). Params: ``evaluation``.
+Evaluates the final (bundle-refined) model, and the model as mapped for
+comparison. Writes the DVC metrics file ``metrics/<variant>.json`` and
+``eval/<variant>/`` (``trajectory.txt``: aligned final estimate in the
+poses.txt format, ``frames.csv``: its per-frame errors). Params: ``evaluation``.
 """
 from pathlib import Path
 
@@ -26,12 +27,15 @@ def load_estimate(model_dir: Path) -> dict:
 def main(params, args):
     name, variant = variant_arg(params, args)
     sequence = Sequence.load("data/sequence")
-    model_dir = Path("models") / name
-    model = read_json(model_dir / "summary.json")
+    mapped_dir, refined_dir = Path("models/mapped") / name, Path("models/refined") / name
+    mapped, refined = read_json(mapped_dir / "summary.json"), read_json(refined_dir / "summary.json")
+    ka = read_json(Path("features/refined") / name / "summary.json")
     pairs_summary = read_json(Path("pairs") / name / "summary.json")
-    result = evaluation.evaluate_trajectory(sequence.names, sequence.poses, load_estimate(model_dir),
+    result = evaluation.evaluate_trajectory(sequence.names, sequence.poses, load_estimate(refined_dir),
                                             params.evaluation)
-    times = model["stage_times"]
+    before_ba = evaluation.evaluate_trajectory(sequence.names, sequence.poses,
+                                               load_estimate(mapped_dir), params.evaluation)
+    times = refined["stage_times"]
     metrics = {
         "variant": name, "label": variant.label,
         "ate_rmse_m": result["ate"]["rmse"], "ate_mean_m": result["ate"]["mean"],
@@ -42,7 +46,12 @@ def main(params, args):
         "num_frames": result["num_frames"], "num_registered": result["num_registered"],
         "num_with_gt": result["num_with_gt"], "num_evaluated": result["num_evaluated"],
         "registered_ratio": result["registered_ratio"],
-        "num_models": model["num_models"], "num_pairs": pairs_summary["num_pairs"],
+        "ate_rmse_m_before_ba": before_ba["ate"]["rmse"],
+        "reprojection_error_px": mapped.get("mean_reprojection_error_px"),
+        "reprojection_error_before_ba_px": refined.get("reprojection_error_before_px"),
+        "reprojection_error_after_ba_px": refined.get("reprojection_error_after_px"),
+        "keypoint_adjustment": bool(ka.get("applied")), "bundle_adjustment": bool(refined.get("applied")),
+        "num_models": mapped["num_models"], "num_pairs": pairs_summary["num_pairs"],
         "time_min": sum(times.values()) / 60.0,
         "stage_times_s": times,
     }

@@ -1,6 +1,7 @@
 """Stage ``map@<variant>``: incremental mapping -> ``models/<variant>``.
 
-Writes the largest model as a COLMAP binary model in ``models/<variant>/sparse``
+Maps with the (refined) keypoints of ``features/refined/<variant>``. Writes the
+largest model as a COLMAP binary model in ``models/mapped/<variant>/sparse``
 (absent when mapping failed: that is a result, reported by ``evaluate``) and
 ``summary.json`` with the number of models and registered frames.
 Params: ``mapper``, ``seed``.
@@ -14,11 +15,11 @@ from drivesfm.stage import run, stage_times, timed, variant_arg
 
 
 def main(params, args):
-    name, variant = variant_arg(params, args)
+    name, _ = variant_arg(params, args)
     sequence = Sequence.load("data/sequence")
-    feat_dir, match_dir = Path("features") / variant.keypoints, Path("matches") / name
-    upstream = [read_json(match_dir / "summary.json")]
-    with atomic_path(Path("models") / name, is_dir=True) as tmp:
+    feat_dir, match_dir = Path("features/refined") / name, Path("matches") / name
+    upstream = [read_json(feat_dir / "summary.json")]
+    with atomic_path(Path("models/mapped") / name, is_dir=True) as tmp:
         with timed() as t:
             feats = features.read_features(feat_dir / "features.h5", sequence.names)
             matches = matching.read_matches(match_dir / "matches.h5")

@@ -58,7 +58,7 @@ def main(params, args):
              f"({data_summary.get('num_frames_with_pose', len(sequence.poses))} with ground truth).",
              "ATE is the RMSE of camera positions after Sim(3) (Umeyama) alignment, over the "
              "registered frames that have ground truth; Time counts every stage a variant needs "
-             "(segmentation, extraction, pairing, matching, mapping), shared ones included.", "",
+             "(segmentation, extraction, pairing, matching, refinement, mapping), shared ones included.", "",
              report.markdown_table(report.table_rows(metrics)), ""]
     reference = getattr(datasets.dataset_module(params.dataset.name), "reference_results", None)
     ref = reference(params.dataset) if reference else None
@@ -68,13 +68,24 @@ def main(params, args):
         lines += [f"| {labels.get(k, k)} (reference) | {v['ate_m']} | {v['time_min']} |"
                   for k, v in ref["rows"].items()]
         lines.append("")
-    lines += ["## Details", "", "| Variant | ATE mean / median / max (m) | RPE trans. RMSE (m) | Scale | "
-              "Models | Stage times (s) |", "|---|---|---|---|---|---|"]
+    lines += ["## Details", "",
+              "| Variant | ATE mean / median / max (m) | RPE trans. RMSE (m) | Scale | Models | "
+              "ATE before BA (m) | Reproj. error mapped → BA before / after (px) | Stage times (s) |",
+              "|---|---|---|---|---|---|---|---|"]
     for m in metrics:
         times = ", ".join(f"{k} {v:.1f}" for k, v in m["stage_times_s"].items())
+        refine = "KA+BA" if m["keypoint_adjustment"] and m["bundle_adjustment"] else (
+            "KA" if m["keypoint_adjustment"] else "BA" if m["bundle_adjustment"] else "off")
         lines.append(f"| {m['label']} | {report.fmt(m['ate_mean_m'])} / {report.fmt(m['ate_median_m'])} / "
                      f"{report.fmt(m['ate_max_m'])} | {report.fmt(m['rpe_trans_rmse_m'])} | "
-                     f"{report.fmt(m['scale'])} | {m['num_models']} | {times} |")
+                     f"{report.fmt(m['scale'])} | {m['num_models']} | "
+                     f"{report.fmt(m['ate_rmse_m_before_ba'], 4)} | "
+                     f"{report.fmt(m['reprojection_error_px'])} → "
+                     f"{report.fmt(m['reprojection_error_before_ba_px'])} / "
+                     f"{report.fmt(m['reprojection_error_after_ba_px'])} | {times} |")
+    lines += ["", f"Featuremetric refinement: **{refine}** (keypoint adjustment before mapping, "
+              "bundle adjustment after; `-S refine=off` switches both off). The reprojection errors "
+              "before/after BA are measured by the featuremetric BA on the observations it refines.", ""]
     lines += ["", "## Trajectories (top view)", "", "![trajectories](figures/trajectories.png)", "",
               "## Per-frame errors", "", "![frame errors](figures/frame_errors.png)", ""]
     if mask_fig:

@@ -14,6 +14,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 import yaml
 
@@ -119,3 +121,53 @@ def test_corrupt_image_fails_naming_the_file_without_partial_output(workspace, t
     bad.unlink()
     proc = sh([sys.executable, "-m", "stages.extract"], ws, check=False)
     assert proc.returncode == 2 and "000004.png: image file not found" in proc.stderr
+
+
+def _train_to_label_ids() -> np.ndarray:
+    """Inverse of the Cityscapes label-id -> trainId map (first label id of each trainId)."""
+    from drivesfm.segmentation.classes import LABEL_ID_TO_TRAIN_ID
+
+    inverse = np.zeros(256, np.uint8)
+    for label_id in range(34)[::-1]:
+        train_id = LABEL_ID_TO_TRAIN_ID[label_id]
+        if train_id != 255:
+            inverse[train_id] = label_id
+    return inverse
+
+
+def test_kitti360_layout_runs_end_to_end(workspace, tmp_path):
+    """`dvc exp run -S dataset=kitti360 -S dataset.root=...` on a KITTI-360 folder built from synthetic frames."""
+    from drivesfm.sequence import Sequence
+
+    seq = Sequence.load(workspace / "data" / "sequence")
+    drive, first = "2013_05_28_drive_0000_sync", 2130
+    root = tmp_path / "KITTI-360"
+    img_dir = root / "data_2d_raw" / drive / "image_00" / "data_rect"
+    sem_dir = root / "data_2d_semantics" / "train" / drive / "image_00" / "semantic"
+    (root / "calibration").mkdir(parents=True)
+    (root / "data_poses" / drive).mkdir(parents=True)
+    img_dir.mkdir(parents=True)
+    sem_dir.mkdir(parents=True)
+    to_label_ids = _train_to_label_ids()
+    pose_lines = []
+    for i, name in enumerate(seq.names):
+        frame = f"{first + i:010d}.png"
+        shutil.copy(seq.image_path(name), img_dir / frame)
+        labels = cv2.imread(str(seq.label_path(name)), cv2.IMREAD_UNCHANGED)
+        cv2.imwrite(str(sem_dir / frame), to_label_ids[labels])
+        pose_lines.append(f"{first + i} " + " ".join(f"{v:.9f}" for v in seq.poses[name].reshape(-1)))
+    c = seq.camera
+    (root / "calibration" / "perspective.txt").write_text(
+        f"P_rect_00: {c.fx} 0 {c.cx} 0 0 {c.fy} {c.cy} 0 0 0 1 0\n")
+    (root / "data_poses" / drive / "cam0_to_world.txt").write_text("\n".join(pose_lines) + "\n")
+    last = first + len(seq.names) - 1
+    proc = sh([sys.executable, "-m", "dvc", "exp", "run", "-S", "dataset=kitti360",
+               "-S", f"dataset.root={root}", "-S", f"dataset.last={last}", "-S", "segment=labels"],
+              workspace)
+    assert "download" in ran_stages(proc.stdout + proc.stderr)
+    data = json.loads((workspace / "data" / "sequence" / "summary.json").read_text())
+    assert data["dataset"] == "kitti360" and data["num_frames"] == len(seq.names)
+    for v in ("baseline", "temporal", "semantic"):
+        m = json.loads((workspace / "metrics" / f"{v}.json").read_text())
+        assert m["num_frames"] == len(seq.names) and m["num_registered"] >= 3
+    assert "Dataset: **kitti360**" in (workspace / "reports" / "report.md").read_text()

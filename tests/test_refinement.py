@@ -59,12 +59,12 @@ def test_patches_half_normalised_and_sparse(scene):
     keep = {n: np.arange(0, N_POINTS, 2) for n in names}
     fp = dense.extract_features(images, true, {}, keep=keep, progress_desc=None)
     assert fp.patches.dtype == np.float16
-    assert fp.patches.shape == (N_VIEWS * N_POINTS // 2, 16, 16, 9)
+    assert fp.patches.shape == (N_VIEWS * N_POINTS // 2, 16, 16, 8)
     norms = np.linalg.norm(fp.patches.astype(np.float32), axis=3)
     np.testing.assert_allclose(norms, 1.0, atol=2e-3)
     assert (fp.ids(names[0], np.array([0, 1])) >= 0).tolist() == [True, False]
     # memory is set by the number of keypoints, not by the image area
-    assert fp.nbytes < 1.2 * len(fp) * 16 * 16 * 9 * 2
+    assert fp.nbytes < 1.2 * len(fp) * 16 * 16 * 8 * 2
 
 
 def test_interpolation_exact_at_pixels_and_gradient(scene):

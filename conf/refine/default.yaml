@@ -10,7 +10,7 @@ dense_features:
   l2_normalize: true
   interpolation: bicubic    # bicubic | bilinear
   filters:
-    sigmas: [1.0, 2.0, 4.0] # 3 channels per scale: DoG band-pass, d/dx, d/dy
+    sigmas: [1.0, 2.0, 4.0] # d/dx, d/dy per scale + DoG between scales: 8 channels
   onnx:
     path: null              # e.g. ../shared/models/disk_depth_dense_1248x384.onnx
     input: image
@@ -34,7 +34,7 @@ BA:
   strategy: feature_reference
   loss: {name: cauchy, params: [0.25]}
   max_iterations: 100
-  function_tolerance: 1.0e-4
+  function_tolerance: 1.0e-3
   parameter_tolerance: 1.0e-8
   refine_extrinsics: true
   refine_intrinsics: false

@@ -15,8 +15,9 @@ Before mapping (keypoint adjustment; coordinates in the COLMAP convention, pixel
     keypoints, ka_stats = refinement.refine_keypoints(
         images,      # name -> uint8 (H, W) array, or a path (read lazily), or a callable name -> array
         keypoints,   # name -> (N, 2) float32
-        matches,     # (name0, name1) -> (M, 2) int keypoint indices (verified)
-        scores,      # (name0, name1) -> (M,) float32 in [0, 1], or None
+        matches,     # (name0, name1) -> (M, 2) int keypoint indices (verified), or
+                     # drivesfm.matching.read_matches() output {pair: {"matches", "scores"}}
+        scores,      # (name0, name1) -> (M,) float32 in [0, 1] (match confidence), or None
         conf)
     # -> keypoints: name -> (N, 2) float32, same shapes and order; ka_stats: dict (JSON-ready)
 
@@ -33,6 +34,19 @@ Both return ``{"applied": False, ...}`` and change nothing when ``enabled`` (or
 ``refine_keypoints(..., return_features=True)`` or read with
 ``FeaturePatches.load``); otherwise they extract what they need (patches only
 around the keypoints that are matched, resp. observe a 3D point).
+
+A KA stage, for example::
+
+    feats = drivesfm.features.read_features(features_h5)
+    kps, stats = refinement.refine_keypoints(
+        {n: seq.image_path(n) for n in seq.names}, {n: f["keypoints"] for n, f in feats.items()},
+        drivesfm.matching.read_matches(matches_h5), None, params.refine)
+    # write feats with the new keypoints; write_json(metrics, stats)
+
+and a BA stage: ``rec = pycolmap.Reconstruction(model_dir)``, ``refine_reconstruction(rec,
+{n: seq.image_path(n) ...}, params.refine)``, ``rec.write(out_dir)``. Featuremetric BA
+lowers the trajectory error but can raise the geometric reprojection error to the
+keypoints (it aligns features, not keypoints): see docs/refinement.md.
 
 Lower level (modules): ``refinement.dense`` (``DenseExtractor``, ``extract_features``,
 ``FeaturePatches.interpolate``), ``refinement.keypoint_adjustment`` (``build_tracks``,
@@ -90,6 +104,15 @@ def matched_keypoints(matches: Mapping[tuple[str, str], np.ndarray]) -> dict[str
     return {n: np.unique(np.concatenate(v).astype(np.int64)) for n, v in per.items()}
 
 
+def _split_matches(matches, scores):
+    """Accept ``drivesfm.matching.read_matches`` output ({pair: {"matches", "scores"}}) too."""
+    if matches and isinstance(next(iter(matches.values())), Mapping):
+        if scores is None:
+            scores = {p: r["scores"] for p, r in matches.items() if "scores" in r}
+        matches = {p: r["matches"] for p, r in matches.items()}
+    return matches, scores
+
+
 def refine_keypoints(images: Mapping[str, Any] | Callable[[str], np.ndarray],
                      keypoints: Mapping[str, np.ndarray],
                      matches: Mapping[tuple[str, str], np.ndarray],
@@ -99,6 +122,7 @@ def refine_keypoints(images: Mapping[str, Any] | Callable[[str], np.ndarray],
                      return_features: bool = False):
     """Keypoint adjustment: ``(keypoints, stats)`` (``+ (features,)`` if ``return_features``)."""
     c = load_conf(conf)
+    matches, scores = _split_matches(matches, scores)
     out = {n: np.array(k, np.float32, copy=True).reshape(-1, 2) for n, k in keypoints.items()}
     if not (c.enabled and c.KA.apply):
         res = (out, {"applied": False})

@@ -9,6 +9,11 @@ points and camera poses (intrinsics too, if asked) minimise
 
 with ``f_obs`` the interpolated feature patch of the observation's keypoint.
 
+An observation that leaves the interpolable part of its keypoint's patch (or goes
+behind the camera) gets the largest cost and no gradient; point steps are shortened
+so that, linearised, none does. ``prior_weight`` optionally adds the squared
+reprojection error to the keypoints.
+
 Solver: Levenberg-Marquardt with analytic Jacobians, all residuals at once, and the
 Schur complement on the points (3x3 blocks), leaving a small dense system in the
 camera parameters. Poses are parametrised by a left rotation increment and the
@@ -40,7 +45,7 @@ default_conf: dict[str, Any] = {
     "strategy": "feature_reference",
     "loss": {"name": "cauchy", "params": [0.25]},
     "max_iterations": 100,
-    "function_tolerance": 1.0e-4,     # stop when a step (or the model) gains < this * cost
+    "function_tolerance": 1.0e-3,     # stop when a step (or the model) gains < this * cost
     "parameter_tolerance": 1.0e-8,    # Ceres semantics: |dx| <= tol * (|x| + tol)
     "refine_extrinsics": True,
     "refine_intrinsics": False,       # fx, fy, cx, cy (f, cx, cy for SIMPLE_PINHOLE)
@@ -200,27 +205,34 @@ def _skew(v):
 
 def robust_mean(f: np.ndarray, group: np.ndarray, num_groups: int, loss_conf, iters: int = 100,
                 tol: float = 1e-6) -> np.ndarray:
-    """Per group, the mean of ``f`` rows iteratively reweighted with ``rho'(|f - mean|^2)``."""
+    """Per group, the mean of ``f`` rows iteratively reweighted with ``rho'(|f - mean|^2)``.
+
+    Groups without rows get zeros.
+    """
     loss = make_loss(loss_conf)
-    f = f.astype(np.float64)
-    c = f.shape[1]
+    order = np.argsort(group, kind="stable")
+    g_sorted = group[order]
+    f = f[order].astype(np.float64)
+    present, starts = np.unique(g_sorted, return_index=True)
 
     def wmean(w):
-        num = np.stack([np.bincount(group, weights=w * f[:, k], minlength=num_groups)
-                        for k in range(c)], 1)
-        den = np.bincount(group, weights=w, minlength=num_groups)
+        num = np.add.reduceat(w[:, None] * f, starts, axis=0)
+        den = np.add.reduceat(w, starts)
         return num / np.maximum(den, 1e-300)[:, None]
 
     ref = wmean(np.ones(len(f)))
+    row = np.repeat(np.arange(len(present)), np.diff(np.append(starts, len(f))))
     for _ in range(int(iters)):
-        r = f - ref[group]
+        r = f - ref[row]
         _, w = loss(np.einsum("mc,mc->m", r, r))
         new = wmean(w)
         delta = np.abs(new - ref).max() if len(new) else 0.0
         ref = new
         if delta < tol:
             break
-    return ref
+    out = np.zeros((num_groups, f.shape[1]))
+    out[present] = ref
+    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -302,6 +314,10 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
     ridx = np.where(ridx >= 0, ridx, dummy)
     mu = float(c.prior_weight)
     xy_used = pb.obs_xy[use]
+    sc_obs = features.scales[patch].astype(np.float64)
+    org_obs = features.origins[patch].astype(np.float64)
+    lo_loc, hi_loc = (1.0, features.patch_size - 2.0) if features.interpolation == "bicubic" \
+        else (0.0, features.patch_size - 1.0)
 
     R, cc, intr = pb.R.copy(), pb.c.copy(), pb.intr.copy()
     X = pb.X.copy()
@@ -315,7 +331,8 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
         # the largest cost and no gradient, so that a step cannot carry an observation
         # off its keypoint's patch (where the feature would be constant) unnoticed
         ok &= inside
-        s = np.where(ok, np.einsum("mc,mc->m", r, r), 4.0)
+        s = np.einsum("mc,mc->m", r, r)
+        s = np.where(ok, s, np.maximum(s, 4.0))   # 4 = largest |f - ref|^2 of unit features
         rho, drho = loss(s)
         cost = 0.5 * rho.sum()
         if mu > 0:
@@ -326,10 +343,12 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
     def linearise(state):
         uv, Xc, ok, r, df, drho = state
         w = np.where(ok, drho, 0.0)
-        J = df.astype(np.float64)                               # (M, C, 2)
-        Jt = J.transpose(0, 2, 1)
-        huv = w[:, None, None] * (Jt @ J)                       # (M, 2, 2)
-        guv = w[:, None] * (Jt @ r[:, :, None])[..., 0]         # (M, 2)
+        j0 = np.ascontiguousarray(df[:, :, 0], np.float64)     # (M, C) d f / d u
+        j1 = np.ascontiguousarray(df[:, :, 1], np.float64)     # (M, C) d f / d v
+        h01 = np.einsum("mc,mc->m", j0, j1)
+        huv = w[:, None, None] * np.stack([np.einsum("mc,mc->m", j0, j0), h01,
+                                           h01, np.einsum("mc,mc->m", j1, j1)], 1).reshape(-1, 2, 2)
+        guv = w[:, None] * np.stack([np.einsum("mc,mc->m", j0, r), np.einsum("mc,mc->m", j1, r)], 1)
         if mu > 0:
             huv = huv + mu * ok[:, None, None] * np.eye(2)
             guv = guv + mu * np.where(ok[:, None], uv - xy_used, 0.0)
@@ -432,9 +451,26 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
             lin = (huv, guv, a_r, a_x) + normal_equations(huv, guv, a_r, a_x)
         huv, guv, a_r, a_x, S, g_r, V, g_x, hrx = lin
         dr, dx = solve(S, g_r, V, g_x, hrx, lam)
-        # decrease predicted by the Gauss-Newton model, from the image-space linearisation
         full = np.concatenate([dr, [0.0]])
-        duv = (a_r @ full[ridx][:, :, None])[..., 0] + (a_x @ dx[op][:, :, None])[..., 0]
+        duv_r = (a_r @ full[ridx][:, :, None])[..., 0]
+        duv_x = (a_x @ dx[op][:, :, None])[..., 0]
+        # shorten the step of a point that would carry one of its observations off the
+        # patch (to 90 % of the way to the edge, linearised): a projection onto the box
+        # in which the features are defined, instead of a rejected step
+        uv_now, ok_now = state[0], state[2]
+        loc = uv_now * sc_obs - 0.5 - org_obs
+        room_hi = (hi_loc - loc) / sc_obs
+        room_lo = (loc - lo_loc) / sc_obs
+        d = duv_r + duv_x
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = np.where(d > 0, room_hi / d, np.where(d < 0, room_lo / -d, np.inf))
+        frac = np.where(ok_now[:, None], frac, np.inf).min(1)
+        t_pt = np.ones(n_pts)
+        np.minimum.at(t_pt, op, np.clip(0.9 * frac, 0.0, 1.0))
+        dx = dx * t_pt[:, None]
+        duv_x = duv_x * t_pt[op, None]
+        # decrease predicted by the Gauss-Newton model, from the image-space linearisation
+        duv = duv_r + duv_x
         quad = np.einsum("mk,mk->", duv, (huv @ duv[:, :, None])[..., 0])
         pred = -(np.einsum("mk,mk->", guv, duv) + 0.5 * quad)
         if pred <= ftol * cost:
@@ -471,7 +507,9 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
         "reprojection_error_after_px": float(err1.mean()) if len(err1) else float("nan"),
         "median_reprojection_error_before_px": float(np.median(err0)) if len(err0) else float("nan"),
         "median_reprojection_error_after_px": float(np.median(err1)) if len(err1) else float("nan"),
-        "initial_cost": cost0, "final_cost": cost,
+        "num_observations_off_patch": int((~state[2]).sum()),   # ignored by the cost
+        "num_observations_behind_camera": int((~ok1).sum()),
+        "initial_cost": float(cost0), "final_cost": float(cost),
         "iterations": int(it + 1), "accepted_steps": accepted,
         "time_s": time.perf_counter() - t0,
     })

@@ -2,10 +2,10 @@
 
 Two backends behind one interface (:class:`DenseExtractor`):
 
-- ``filters`` (default): a fixed filter bank, no learned weights, a few ms per frame
-  on a CPU. Per scale ``sigma``: a band-pass (difference of Gaussians) of the
-  intensity and the two scale-normalised first derivatives of the Gaussian-smoothed
-  image; all channels are then L2-normalised per pixel.
+- ``filters`` (default): a fixed filter bank, no learned weights, ~15 ms per KITTI
+  frame on a CPU: at Gaussian scales ``sigmas`` the two scale-normalised first
+  derivatives of the smoothed image, and the difference-of-Gaussians band between
+  consecutive scales (8 channels for the default 1, 2, 4 px), L2-normalised per pixel.
 - ``onnx``: learned dense descriptors from an ONNX model such as DISK
   (input ``image`` float32 (1,3,H,W) RGB in [0,1], H and W multiples of 16;
   output ``descriptors`` (1,C,H,W)). About 3 s per KITTI frame on 2 CPU threads.
@@ -44,7 +44,7 @@ default_conf: dict[str, Any] = {
     "l2_normalize": True,        # per-pixel L2 normalisation of the feature vector
     "interpolation": "bicubic",  # bicubic | bilinear
     "filters": {
-        "sigmas": [1.0, 2.0, 4.0],  # Gaussian scales (pixels); 3 channels per scale
+        "sigmas": [1.0, 2.0, 4.0],  # Gaussian scales (pixels): 3n - 1 channels
     },
     "onnx": {
         "path": None,            # e.g. ../shared/models/disk_depth_dense_1248x384.onnx
@@ -98,7 +98,7 @@ class DenseExtractor:
     @property
     def channels(self) -> int | None:
         if self.conf.backend == "filters":
-            return 3 * len(self.conf.filters.sigmas)
+            return 3 * len(self.conf.filters.sigmas) - 1
         return None
 
     def _open_onnx(self):
@@ -127,8 +127,12 @@ class DenseExtractor:
             return max(16, int(round(w / 16)) * 16), max(16, int(round(h / 16)) * 16)
         return max(1, int(round(w))), max(1, int(round(h)))
 
-    def planes(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Feature map as (C, H', W') float32 planes, not normalised, and the scale (sx, sy)."""
+    def planes(self, image: np.ndarray, work: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Feature map as (C, H', W') float32 planes, not normalised, and the scale (sx, sy).
+
+        ``work``: a dict of scratch buffers reused between calls (the result then lives in
+        it and is overwritten by the next call).
+        """
         if image.ndim == 3:
             gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
             rgb = image
@@ -139,7 +143,7 @@ class DenseExtractor:
         scale = np.array([tw / w, th / h], np.float64)
         if self.conf.backend == "filters":
             img = gray if (tw, th) == (w, h) else cv2.resize(gray, (tw, th), interpolation=cv2.INTER_AREA)
-            return filter_bank(img, self.conf.filters.sigmas), scale
+            return filter_bank(img, self.conf.filters.sigmas, work), scale
         if rgb is None:
             rgb = np.repeat(gray[..., None], 3, axis=2)
         img = rgb if (tw, th) == (w, h) else cv2.resize(
@@ -157,29 +161,40 @@ class DenseExtractor:
         return fmap, scale
 
 
-def filter_bank(gray: np.ndarray, sigmas) -> np.ndarray:
-    """(3*len(sigmas), H, W) float32: per scale a DoG band-pass and the two derivatives.
+def _buffer(work: dict | None, name: str, shape: tuple, dtype=np.float32) -> np.ndarray:
+    """A scratch array from ``work`` (allocated once per shape), or a new one."""
+    if work is None:
+        return np.empty(shape, dtype)
+    buf = work.get(name)
+    if buf is None or buf.shape != shape or buf.dtype != dtype:
+        buf = work[name] = np.empty(shape, dtype)
+    return buf
 
-    Per scale ``s``: ``G_s * I - G_2s * I`` and ``s * d/dx``, ``s * d/dy`` of ``G_s * I``
-    (central differences; scale-normalised so that the scales have comparable
-    magnitudes before the per-pixel normalisation).
+
+def filter_bank(gray: np.ndarray, sigmas, work: dict | None = None) -> np.ndarray:
+    """(3n - 1, H, W) float32 for n scales: Gaussian derivatives and DoG bands.
+
+    With ``G_s`` the image smoothed at scale ``s`` (``sigmas`` in increasing order): per
+    scale the scale-normalised derivatives ``s * dG_s/dx`` and ``s * dG_s/dy`` (central
+    differences), and between consecutive scales the band-pass ``G_s - G_s'``.
     """
-    img = gray.astype(np.float32) * np.float32(1.0 / 255.0)
-    blurs: dict[float, np.ndarray] = {}
-
-    def blur(s: float) -> np.ndarray:
-        if s not in blurs:
-            blurs[s] = cv2.GaussianBlur(img, (0, 0), s, borderType=cv2.BORDER_REFLECT)
-        return blurs[s]
-
-    out = np.empty((3 * len(sigmas),) + img.shape, np.float32)
-    for k, s in enumerate(float(v) for v in sigmas):
-        g = blur(s)
-        np.subtract(g, blur(2.0 * s), out=out[3 * k])
-        cv2.Sobel(g, cv2.CV_32F, 1, 0, dst=out[3 * k + 1], ksize=1, scale=0.5 * s,
+    sigmas = sorted(float(v) for v in sigmas)
+    img = _buffer(work, "img", gray.shape)
+    np.multiply(gray, np.float32(1.0 / 255.0), out=img, casting="unsafe")
+    blurs = [cv2.GaussianBlur(img, (0, 0), v, dst=_buffer(work, f"blur{k}", img.shape),
+                              borderType=cv2.BORDER_REFLECT) for k, v in enumerate(sigmas)]
+    out = _buffer(work, "planes", (3 * len(sigmas) - 1,) + img.shape)
+    ch = 0
+    for k, v in enumerate(sigmas):
+        g = blurs[k]
+        cv2.Sobel(g, cv2.CV_32F, 1, 0, dst=out[ch], ksize=1, scale=0.5 * v,
                   borderType=cv2.BORDER_REFLECT)
-        cv2.Sobel(g, cv2.CV_32F, 0, 1, dst=out[3 * k + 2], ksize=1, scale=0.5 * s,
+        cv2.Sobel(g, cv2.CV_32F, 0, 1, dst=out[ch + 1], ksize=1, scale=0.5 * v,
                   borderType=cv2.BORDER_REFLECT)
+        ch += 2
+        if k + 1 < len(sigmas):
+            np.subtract(g, blurs[k + 1], out=out[ch])
+            ch += 1
     return out
 
 
@@ -380,7 +395,8 @@ def _patch_origins(xy: np.ndarray, scale: np.ndarray, p: int) -> np.ndarray:
 
 def extract_patches_from_planes(planes: np.ndarray, scale: np.ndarray, xy: np.ndarray,
                                 patch_size: int, dtype=np.float16, normalize: bool = True,
-                                out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                                out: np.ndarray | None = None,
+                                work: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Patches (N, P, P, C) around COLMAP positions ``xy`` (N, 2) of a (C, H, W) map.
 
     Outside the map the border value is repeated. With ``normalize`` every patch pixel's
@@ -395,13 +411,25 @@ def extract_patches_from_planes(planes: np.ndarray, scale: np.ndarray, xy: np.nd
     rows = np.clip(origins[:, 1, None] + rng, 0, h - 1)
     cols = np.clip(origins[:, 0, None] + rng, 0, w - 1)
     flat = (rows[:, :, None] * w + cols[:, None, :]).ravel()
-    if normalize:   # per pixel, on the map: cheaper than per patch pixel once patches overlap
-        inv = np.einsum("chw,chw->hw", planes, planes)
-        np.sqrt(inv, out=inv)
-        np.maximum(inv, 1e-12, out=inv)
-        np.divide(1.0, inv, out=inv)
-        planes = planes * inv[None]
-    hwc = cv2.merge(list(planes)) if c <= 512 else np.ascontiguousarray(planes.transpose(1, 2, 0))
+    # normalised per pixel on the whole map (cheaper than per patch pixel once the
+    # patches overlap), channels last, then gathered row by row
+    if normalize:   # (OpenCV: multi-threaded, vectorised)
+        ss = _buffer(work, "ss", (h, w))
+        ss[:] = 0.0
+        for k in range(c):
+            cv2.accumulateSquare(planes[k], ss)
+        cv2.sqrt(ss, ss)
+        np.maximum(ss, 1e-12, out=ss)
+        cv2.divide(1.0, ss, ss)
+        normed = _buffer(work, "normed", planes.shape)
+        for k in range(c):
+            cv2.multiply(planes[k], ss, dst=normed[k])
+        planes = normed
+    hwc = _buffer(work, "hwc", (h, w, c))
+    if c <= 512:
+        cv2.merge(list(planes), dst=hwc)
+    else:
+        hwc[:] = planes.transpose(1, 2, 0)
     hwc = hwc.reshape(h * w, c)
     if dtype == np.float16:
         hwc = to_half(hwc)
@@ -464,13 +492,14 @@ def extract_features(images: ImageSource | Callable[[str], np.ndarray],
         total += len(sel)
     channels = extractor.channels
     patches = origins = scales = None
+    work: dict = {}
     t0 = time.perf_counter()
     it = progress(names, desc=progress_desc) if progress_desc else names
     for name in it:
         sel = sels[name]
         if len(sel) == 0:
             continue
-        planes, scale = extractor.planes(_get_image(images, name))
+        planes, scale = extractor.planes(_get_image(images, name), work)
         if patches is None:
             channels = planes.shape[0]
             patches = np.empty((total, c.patch_size, c.patch_size, channels), dtype)
@@ -479,7 +508,8 @@ def extract_features(images: ImageSource | Callable[[str], np.ndarray],
         rows = index[name][sel]
         kps = np.asarray(keypoints[name], np.float64).reshape(-1, 2)[sel]
         _, o = extract_patches_from_planes(planes, scale, kps, c.patch_size, dtype,
-                                           bool(c.l2_normalize), out=patches[rows[0]:rows[-1] + 1])
+                                           bool(c.l2_normalize), out=patches[rows[0]:rows[-1] + 1],
+                                           work=work)
         origins[rows] = o
         scales[rows] = scale
     if patches is None:

@@ -15,7 +15,10 @@ by at most ``bound`` pixels per coordinate to minimise
 
 (``featuremetric``), or ``sum_i rho(|f_i(x_i) - f_root(x_root)|^2)``
 (``topological_reference``), with ``f`` the interpolated dense features and
-``rho`` the robust loss. All tracks are solved together by a batched
+``rho`` the robust loss, plus a weak prior ``0.5 * prior_weight * sum(w) * |x - x0|^2``
+per keypoint (``sum(w)``: the summed weights of its residuals) that keeps keypoints
+from sliding along directions the features do not constrain (edges, blob interiors);
+``prior_weight: 0`` is Pixel-Perfect SfM's cost. All tracks are solved together by a batched
 Levenberg-Marquardt: residuals and Jacobians are computed for every edge at once;
 each track is an independent dense block of the normal equations, solved in
 batches of equal size; damping, step acceptance and convergence are per track.
@@ -318,37 +321,29 @@ class _BlockLayout:
 
 
 def _solve_blocks(layout: _BlockLayout, hflat: np.ndarray, g_node: np.ndarray,
-                  lam: np.ndarray, active: np.ndarray, min_diag: float = 1e-6):
-    """Damped steps per node (K, 2) and the model's predicted decrease per track."""
+                  lam: np.ndarray, min_diag: float = 1e-6) -> np.ndarray:
+    """LM steps per node (K, 2): (H + lam * clip(diag H)) dx = -g, one batch per block size."""
     step = np.zeros_like(g_node)
     for n, tracks, nodes, start in layout.groups:
-        act = active[tracks]
-        if not act.any():
-            continue
         m = 2 * n
-        H = hflat[start:start + len(tracks) * m * m].reshape(len(tracks), m, m)[act]
-        g = g_node[nodes[act]].reshape(-1, m)
+        H = hflat[start:start + len(tracks) * m * m].reshape(len(tracks), m, m)
+        g = g_node[nodes].reshape(-1, m)
         d = np.clip(np.einsum("gii->gi", H), min_diag, 1e32)
-        A = H + (lam[tracks[act]][:, None] * d)[:, :, None] * np.eye(m)
-        dx = -np.linalg.solve(A, g[..., None])[..., 0]
-        step[nodes[act]] = dx.reshape(-1, n, 2)
+        A = H + (lam[tracks][:, None] * d)[:, :, None] * np.eye(m)
+        step[nodes] = -np.linalg.solve(A, g[..., None])[..., 0].reshape(-1, n, 2)
     return step
 
 
 def _predicted_decrease(layout: _BlockLayout, hflat: np.ndarray, g_node: np.ndarray,
-                        dx: np.ndarray, num_tracks: int, active: np.ndarray) -> np.ndarray:
+                        dx: np.ndarray, num_tracks: int) -> np.ndarray:
     """-(g.dx + 0.5 dx' H dx) per track for the step actually taken."""
     pred = np.zeros(num_tracks)
     for n, tracks, nodes, start in layout.groups:
-        act = active[tracks]
-        if not act.any():
-            continue
         m = 2 * n
-        H = hflat[start:start + len(tracks) * m * m].reshape(len(tracks), m, m)[act]
-        g = g_node[nodes[act]].reshape(-1, m)
-        d = dx[nodes[act]].reshape(-1, m)
-        pred[tracks[act]] = -(np.einsum("gi,gi->g", g, d)
-                              + 0.5 * np.einsum("gi,gij,gj->g", d, H, d))
+        H = hflat[start:start + len(tracks) * m * m].reshape(len(tracks), m, m)
+        g = g_node[nodes].reshape(-1, m)
+        d = dx[nodes].reshape(-1, m)
+        pred[tracks] = -(np.einsum("gi,gi->g", g, d) + 0.5 * np.einsum("gi,gij,gj->g", d, H, d))
     return pred
 
 
@@ -408,10 +403,9 @@ def _solve_tracks(x0, bound, free, node_track, t_count, ea, eb, w, mu, pid, feat
     n_free = np.bincount(node_track[free], minlength=t_count)
     active = n_free > 0
     ftol, ptol = float(c.function_tolerance), float(c.parameter_tolerance)
-    sub = _SubProblem(np.flatnonzero(active), node_track, free, ea, eb, etrack)
-    cost_all, _, _ = costs(_SubProblem(np.arange(t_count), node_track, free, ea, eb, etrack), f, x)
-    cost0 = cost_all.copy()
-    cost = cost_all.copy()
+    sub = _SubProblem(np.arange(t_count), node_track, free, ea, eb, etrack)
+    cost0, _, _ = costs(sub, f[sub.nodes], x[sub.nodes])
+    cost = cost0.copy()
     for _ in range(int(c.max_iterations)):
         act = active[sub.tracks]
         if not act.any():
@@ -422,31 +416,43 @@ def _solve_tracks(x0, bound, free, node_track, t_count, ea, eb, w, mu, pid, feat
         nodes = sub.nodes
         fs, dfs, xs = f[nodes], df[nodes], x[nodes]
         cost_s, r, irls = costs(sub, fs, xs)
-        ja = dfs[sub.ea] * free_f[nodes[sub.ea], :, None]      # (E, C, 2)
-        jb = -dfs[sub.eb] * free_f[nodes[sub.eb], :, None]
-        jat, jbt = ja.transpose(0, 2, 1), jb.transpose(0, 2, 1)
-        wi = irls[:, None, None].astype(np.float32)
-        blocks = np.concatenate([wi * (jat @ ja), wi * (jbt @ jb), wi * (jat @ jb),
-                                 wi * (jbt @ ja)], 1).reshape(-1)[sub.idx_ok]
+        # Jacobians of r = f_a - f_b: d/dx_a = df_a, d/dx_b = -df_b (zero if fixed), as
+        # contiguous (E, C) components: far cheaper than batched 2 x C products
+        dfa = dfs[sub.ea] * free_f[nodes[sub.ea], :, None]     # (E, C, 2)
+        dfb = dfs[sub.eb] * free_f[nodes[sub.eb], :, None]
+        a0, a1 = np.ascontiguousarray(dfa[:, :, 0]), np.ascontiguousarray(dfa[:, :, 1])
+        b0, b1 = np.ascontiguousarray(dfb[:, :, 0]), np.ascontiguousarray(dfb[:, :, 1])
+
+        def dot(u, v):
+            return np.einsum("ec,ec->e", u, v)
+
+        aa01, ab00, ab01, ab10, ab11 = dot(a0, a1), -dot(a0, b0), -dot(a0, b1), -dot(a1, b0), \
+            -dot(a1, b1)
+        bb01 = dot(b0, b1)
+        blocks = np.stack([dot(a0, a0), aa01, aa01, dot(a1, a1),
+                           dot(b0, b0), bb01, bb01, dot(b1, b1),
+                           ab00, ab01, ab10, ab11,
+                           ab00, ab10, ab01, ab11], 1) * irls[:, None]
+        blocks = blocks.reshape(-1)[sub.idx_ok]
         L = sub.layout
         hflat = np.bincount(sub.idx, weights=blocks, minlength=L.total)
         hflat[sub.prior_idx] += np.repeat(mu[nodes[sub.prior_nodes]], 2)
-        ga = irls[:, None] * (jat @ r[:, :, None])[..., 0]
-        gb = irls[:, None] * (jbt @ r[:, :, None])[..., 0]
+        ga = irls[:, None] * np.stack([dot(a0, r), dot(a1, r)], 1)
+        gb = -irls[:, None] * np.stack([dot(b0, r), dot(b1, r)], 1)
         ab = np.concatenate([sub.ea, sub.eb])
         gab = np.concatenate([ga, gb])
         nn = len(nodes)
         g = np.stack([np.bincount(ab, weights=gab[:, 0], minlength=nn),
                       np.bincount(ab, weights=gab[:, 1], minlength=nn)], axis=1)
         g += mu[nodes, None] * (xs - x0[nodes])
-        step = _solve_blocks(L, hflat, g, lam[T], np.ones(len(T), bool))
+        step = _solve_blocks(L, hflat, g, lam[T])
         x_new = np.where(sub.free[:, None], np.clip(xs + step, lo[nodes], hi[nodes]), xs)
         dx = x_new - xs
         fn = np.flatnonzero(sub.free)
         f_new, df_new = fs.copy(), dfs.copy()
         f_new[fn], df_new[fn], _ = features.interpolate(pid[nodes[fn]], x_new[fn])
         new_cost, _, _ = costs(sub, f_new, x_new)
-        pred = _predicted_decrease(L, hflat, g, dx, len(T), np.ones(len(T), bool))
+        pred = _predicted_decrease(L, hflat, g, dx, len(T))
         actual = cost_s - new_cost
         rho_q = np.where(pred > 0, actual / np.where(pred > 0, pred, 1.0), -1.0)
         accept = (actual > 0) & (rho_q > 1e-3)
@@ -466,7 +472,7 @@ def _solve_tracks(x0, bound, free, node_track, t_count, ea, eb, w, mu, pid, feat
         nt = len(T)
         step_norm = np.sqrt(np.bincount(sub.node_track, weights=(dx ** 2).sum(1), minlength=nt))
         x_norm = np.sqrt(np.bincount(sub.node_track, weights=(x[nodes] ** 2).sum(1), minlength=nt))
-        conv = accept & (step_norm <= ptol * (x_norm + ptol))
+        conv = step_norm <= ptol * (x_norm + ptol)   # as Ceres: the computed step, accepted or not
         if ftol > 0:
             conv |= accept & (actual <= ftol * np.maximum(cost_s, 1e-300))
         conv |= la > 1e16
@@ -540,7 +546,6 @@ def keypoint_adjustment(keypoints: Mapping[str, np.ndarray],
         score = np.ones(len(ea))
     emask = has_patch[ea] & has_patch[eb]
     ea, eb, score = ea[emask], eb[emask], score[emask]
-    etrack = node_track[ea]
 
     if c.weight_by == "score":
         w = score.astype(np.float64)

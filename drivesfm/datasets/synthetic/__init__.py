@@ -12,9 +12,11 @@ byte-identical PNGs.
   sequence (150 frames, 112 m) still holds straight + U-turn + turn. Frames are equally
   spaced in time (``fps``); the car slows to ~40 % in the U-turn and ~60 % in the turn,
   as in the reference, and the mean spacing stays ``frame_spacing``.
-* Camera: forward looking, ``camera_height`` above the road, KITTI-360 camera 0
-  intrinsics (1408x376, f=552.554, c=(682.049, 238.769)) scaled to ``width`` x ``height``,
-  with a small smooth pitch/roll/yaw vibration (``camera_jitter_deg``, std).
+* Camera: forward looking, tilted down by ``camera_pitch_deg``, ``camera_height`` above
+  the road, KITTI-360 camera 0 intrinsics (1408x376, f=552.554, c=(682.049, 238.769))
+  scaled to ``width`` x ``height``, with a small smooth pitch/roll/yaw vibration
+  (``camera_jitter_deg``, std). The tilt and vibration are the reference drive's
+  (optical axis 5.9 deg below the horizon, median; 0.4 deg std).
 * Scene (:mod:`.world`): road with lane markings, crosswalks, stop lines, patches and
   manholes; curbs and tiled sidewalks; facades from ``facade_styles`` reused styles;
   trees, street lights, signs, hedges; parked cars/vans; a lead car following the route
@@ -54,7 +56,8 @@ default_conf = {
     "width": 704,               # KITTI-360 camera 0 is 1408x376; intrinsics are scaled
     "height": 188,
     "camera_height": 1.6,       # metres above the road
-    "camera_jitter_deg": 0.3,   # std of the smooth pitch/roll/yaw vibration
+    "camera_pitch_deg": 5.9,    # downward tilt of the optical axis (KITTI-360 cam 0: 5.9, median)
+    "camera_jitter_deg": 0.3,   # std of the smooth pitch/roll/yaw vibration (KITTI-360: ~0.4)
     "turn_radius": 15.0,        # m, the 90 degree left turn (fixed, not scaled)
     "uturn_radius": 6.0,        # m, the U-turn circle (fixed, not scaled)
     "supersample": 2,           # rays per pixel side (2: 4 rays/pixel, box filtered)
@@ -63,8 +66,8 @@ default_conf = {
     "facade_styles": 8,         # palette of facade styles reused along the streets
     "gable_roofs": 0.4,         # fraction of buildings with a pitched roof
     "tree_rows": 0.6,           # probability that a street side has a row of trees
-    "parking_sides": 0.95,      # probability that a street side has parking
-    "parking_occupancy": 0.92,  # fraction of parking slots taken
+    "parking_sides": 0.85,      # probability that a street side has parking
+    "parking_occupancy": 0.8,   # fraction of parking slots taken
     "lead_vehicle": True,       # a car driving ahead on the route at about the camera's speed
     "moving_vehicles_per_100m": 12.0,  # oncoming / crossing traffic met per 100 m of route
     "pedestrians_per_100m": 25.0,
@@ -123,10 +126,12 @@ class Scene:
         t = np.arange(n) / conf.fps
         jit = np.radians(conf.camera_jitter_deg)
         pitch, roll, yaw = (jit * _smooth_noise(rng, t) for _ in range(3))
+        tilt = np.radians(conf.camera_pitch_deg)  # rot_y(+) turns the vehicle's x axis downwards
         z = conf.camera_height + 0.01 * _smooth_noise(rng, t)
         self.poses = np.tile(np.eye(4), (n, 1, 1))
         for i in range(n):
-            self.poses[i, :3, :3] = rot_z(h[i] + yaw[i]) @ rot_y(pitch[i]) @ rot_x(roll[i]) @ CAM_IN_VEHICLE
+            self.poses[i, :3, :3] = (rot_z(h[i] + yaw[i]) @ rot_y(tilt + pitch[i]) @ rot_x(roll[i])
+                                     @ CAM_IN_VEHICLE)
             self.poses[i, :3, 3] = (x[i], y[i], z[i])
         self.world = build_world(conf, self.route, self.s, self.track, np.random.default_rng([seed, 2]))
         self.caster = RayCaster(self.camera, int(conf.supersample))
