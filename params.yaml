@@ -51,7 +51,7 @@ mapper:
   ba_global_max_num_iterations: 50
   ba_local_max_num_iterations: 25
   refine_intrinsics: false
-  num_threads: 2
+  num_threads: 1
 refine:
   enabled: true
   dense_features:

@@ -36,7 +36,9 @@ default_conf = {
     "ba_global_max_num_iterations": 50,
     "ba_local_max_num_iterations": 25,
     "refine_intrinsics": False,
-    "num_threads": 2,
+    # One thread: with two, COLMAP's mapper gave different models on repeated runs
+    # (KITTI 06: ATE 0.0352 vs 0.0425 m); with one, identical results at about the same speed.
+    "num_threads": 1,
 }
 
 

@@ -67,3 +67,9 @@ def test_temporal_variant_registers_all_frames_accurately(tmp_path):
     result = evaluation.evaluate_trajectory(seq.names, seq.poses, mapping.camera_poses(rec))
     assert result["num_evaluated"] == 51
     assert result["ate"]["rmse"] <= 0.05
+    # Same config, same numbers: a second mapping run gives the identical model.
+    again, _ = mapping.reconstruct(seq.images_dir, seq.names, seq.camera, feats, matches, seed=0)
+    first, second = mapping.camera_poses(rec), mapping.camera_poses(again)
+    assert first.keys() == second.keys()
+    for name in first:
+        np.testing.assert_array_equal(first[name], second[name])

@@ -14,4 +14,4 @@ ba_local_num_images: 6
 ba_global_max_num_iterations: 50
 ba_local_max_num_iterations: 25
 refine_intrinsics: false
-num_threads: 2
+num_threads: 1  # 2 threads make COLMAP's mapper non-deterministic (docs/architecture.md)
