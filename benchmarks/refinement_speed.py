@@ -2,12 +2,13 @@
 
 Usage (from the repository root):
 
-    .venv/bin/python benchmarks/refinement_speed.py [--frames 51] [--k 5]
+    .venv/bin/python benchmarks/refinement_speed.py [--sequence data/sequence] [--frames 51] [--k 5]
         [--preset conf/refine/default.yaml] [--set KA.bound=2.0 ...] [--cache /tmp/refbench]
         [--skip-ba-only] [--no-tracemalloc]
 
 Pipeline (the project's own library code): SIFT (drivesfm.features, 2048 features,
-first_octave 0) on KITTI odometry 06 image_0 frames 000000.., +-k window pairs
+first_octave 0) on KITTI odometry 06 image_0 frames 000000.. (or on any sequence in
+the project's layout, e.g. the synthetic default in data/sequence), +-k window pairs
 (drivesfm.pairs), mutual-NN + calibrated RANSAC (drivesfm.matching), incremental
 mapping with fixed intrinsics (drivesfm.mapping). Then
 
@@ -27,15 +28,14 @@ import argparse
 import json
 import os
 import pickle
-import platform
 import resource
 import sys
+import tempfile
 import time
 import tracemalloc
 from contextlib import contextmanager
 from pathlib import Path
 
-import numpy as np
 
 os.environ.setdefault("GLOG_minloglevel", "2")   # quiet pycolmap (set before it is imported)
 REPO = Path(__file__).resolve().parents[1]
@@ -43,36 +43,16 @@ sys.path.insert(0, str(REPO))
 
 from omegaconf import OmegaConf  # noqa: E402
 
-from drivesfm import refinement  # noqa: E402
+from machine import describe  # noqa: E402
+
+from drivesfm import datasets, refinement  # noqa: E402
 from drivesfm.config import to_dict  # noqa: E402
 from drivesfm.refinement import dense as dense_mod  # noqa: E402
 from drivesfm.refinement.bundle_adjustment import observation_keypoints  # noqa: E402
 from drivesfm.io import read_image  # noqa: E402
-from drivesfm.sequence import Camera  # noqa: E402
+from drivesfm.sequence import Sequence  # noqa: E402
 
 KITTI = REPO / ".." / "shared" / "data" / "kitti_odometry"
-SEQ = "06"
-CALIB = Camera(1241, 376, 707.0912, 707.0912, 601.8873, 183.1104)
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "?"
-
-
-def machine_info() -> dict:
-    import pycolmap
-    import scipy
-
-    return {"cpu": cpu_model(), "cpu_count": os.cpu_count(),
-            "affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-            "python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
-            "pycolmap": pycolmap.__version__, "platform": platform.platform()}
 
 
 class Timer:
@@ -98,27 +78,17 @@ class Timer:
                   flush=True)
 
 
-def gt_poses(names: list[str]) -> dict[str, np.ndarray]:
-    rows = np.loadtxt(KITTI / "poses" / f"{SEQ}.txt")
-    out = {}
-    for n in names:
-        T = np.eye(4)
-        T[:3, :4] = rows[int(Path(n).stem)].reshape(3, 4)
-        out[n] = T
-    return out
-
-
-def ate(rec, names) -> dict:
+def ate(rec, seq: Sequence) -> dict:
     from drivesfm.evaluation import evaluate_trajectory
     from drivesfm.mapping import camera_poses
 
     if rec is None:
         return {"num_registered": 0, "ate_rmse_m": float("nan")}
-    r = evaluate_trajectory(names, gt_poses(names), camera_poses(rec))
+    r = evaluate_trajectory(seq.names, seq.poses, camera_poses(rec))
     return {"num_registered": r["num_registered"], "ate_rmse_m": r["ate"]["rmse"]}
 
 
-def front_end(names, image_dir, k, cache: Path | None):
+def front_end(seq: Sequence, k, cache: Path | None):
     """SIFT + window matching (cached on disk if asked)."""
     from drivesfm.features import SiftExtractor
     from drivesfm.matching import PairMatcher
@@ -127,29 +97,44 @@ def front_end(names, image_dir, k, cache: Path | None):
     if cache and (cache / "frontend.pkl").is_file():
         with open(cache / "frontend.pkl", "rb") as f:
             d = pickle.load(f)
-        if d["names"] == names and d["k"] == k:
+        if d["names"] == seq.names and d["k"] == k:
             print("  front end: cached", flush=True)
             return d["features"], d["matches"], d["times"]
     t0 = time.perf_counter()
     sift = SiftExtractor({"max_num_features": 2048, "first_octave": 0})
-    features = {n: sift(read_image(image_dir / n)) for n in names}
+    features = {n: sift(read_image(seq.image_path(n))) for n in seq.names}
     t1 = time.perf_counter()
-    matcher = PairMatcher({}, CALIB, seed=0)
+    matcher = PairMatcher({}, seq.camera, seed=0)
     matches = {}
-    for a, b in window_pairs(names, k):
+    for a, b in window_pairs(seq.names, k):
         matches[(a, b)] = matcher.match(a, features[a], b, features[b])
     t2 = time.perf_counter()
     times = {"sift_s": t1 - t0, "matching_s": t2 - t1}
     if cache:
         cache.mkdir(parents=True, exist_ok=True)
         with open(cache / "frontend.pkl", "wb") as f:
-            pickle.dump({"names": names, "k": k, "features": features, "matches": matches,
+            pickle.dump({"names": seq.names, "k": k, "features": features, "matches": matches,
                          "times": times}, f)
     return features, matches, times
 
 
+def load_sequence(args) -> tuple[Sequence, str]:
+    """The sequence to benchmark on, read through the project's dataset layout."""
+    if args.sequence:
+        return Sequence.load(args.sequence), str(args.sequence)
+    if not (KITTI / "sequences" / "06" / "image_0").is_dir():
+        sys.exit(f"error: {KITTI}: KITTI odometry 06 not found; pass --sequence DIR")
+    out = Path(tempfile.mkdtemp(prefix="refbench-"))
+    datasets.materialize(OmegaConf.create({"name": "kitti_odometry", "root": str(KITTI),
+                                           "last": args.frames - 1}), out)
+    return Sequence.load(out), "KITTI odometry 06"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sequence", default=None,
+                    help="a materialised sequence (e.g. data/sequence after `dvc repro`: the synthetic "
+                         "default); default: KITTI odometry 06 frames 0..frames-1 from ../shared")
     ap.add_argument("--frames", type=int, default=51)
     ap.add_argument("--k", type=int, default=5)
     ap.add_argument("--preset", default=str(REPO / "conf" / "refine" / "default.yaml"))
@@ -162,21 +147,19 @@ def main() -> None:
 
     from drivesfm.mapping import reconstruct
 
-    image_dir = KITTI / "sequences" / SEQ / "image_0"
-    if not image_dir.is_dir():
-        sys.exit(f"error: {image_dir} not found (KITTI odometry 06)")
-    names = [f"{i:06d}.png" for i in range(args.frames)]
+    seq, label = load_sequence(args)
+    names = seq.names
     conf = OmegaConf.merge(OmegaConf.load(args.preset), OmegaConf.from_dotlist(args.set))
     conf = refinement.load_conf(conf)
-    info = machine_info()
+    info = describe()
     print("machine:", json.dumps(info))
-    print(f"KITTI {SEQ}: {len(names)} frames, +-{args.k} window; refine preset {args.preset} {args.set}")
+    print(f"{label}: {len(names)} frames, +-{args.k} window; refine preset {args.preset} {args.set}")
     timer = Timer(not args.no_tracemalloc)
     cache = Path(args.cache) if args.cache else None
-    features, matches, fe_times = front_end(names, image_dir, args.k, cache)
+    features, matches, fe_times = front_end(seq, args.k, cache)
     print(f"  SIFT {fe_times['sift_s']:.1f} s, matching {fe_times['matching_s']:.1f} s "
           f"({len(matches)} pairs, {sum(len(m['matches']) for m in matches.values())} verified matches)")
-    images = {n: read_image(image_dir / n) for n in names}
+    images = {n: read_image(seq.image_path(n)) for n in names}
     kps = {n: features[n]["keypoints"] for n in names}
     mt = {p: m["matches"] for p, m in matches.items()}
     sc = {p: m["scores"] for p, m in matches.items()}
@@ -184,8 +167,8 @@ def main() -> None:
                  "conf": to_dict(conf)}
 
     with timer.step("mapping (baseline)"):
-        rec0, mstats0 = reconstruct(image_dir, names, CALIB, features, matches, seed=0)
-    res["baseline"] = {**ate(rec0, names),
+        rec0, mstats0 = reconstruct(seq.images_dir, names, seq.camera, features, matches, seed=0)
+    res["baseline"] = {**ate(rec0, seq),
                        "reprojection_error_px": mstats0.get("mean_reprojection_error_px"),
                        "num_points3D": mstats0.get("num_points3D")}
 
@@ -198,8 +181,8 @@ def main() -> None:
     del fp
     feats_ref = {n: {**features[n], "keypoints": kps_ref[n]} for n in names}
     with timer.step("mapping (after KA)"):
-        rec1, mstats1 = reconstruct(image_dir, names, CALIB, feats_ref, matches, seed=0)
-    res["after_KA"] = {**ate(rec1, names),
+        rec1, mstats1 = reconstruct(seq.images_dir, names, seq.camera, feats_ref, matches, seed=0)
+    res["after_KA"] = {**ate(rec1, seq),
                        "reprojection_error_px": mstats1.get("mean_reprojection_error_px"),
                        "num_points3D": mstats1.get("num_points3D")}
 
@@ -211,7 +194,7 @@ def main() -> None:
                                              progress_desc=None)
         with timer.step(f"bundle adjustment{label}"):
             st = refinement.bundle_adjustment.bundle_adjustment(rec, fpb, conf.BA)
-        return {**st, "features_mb": fpb.nbytes / 2**20, **ate(rec, names)}
+        return {**st, "features_mb": fpb.nbytes / 2**20, **ate(rec, seq)}
 
     if rec1 is not None:
         res["KA_BA"] = run_ba(rec1, "")

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import sys
 import time
@@ -23,23 +22,14 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from machine import print_machine  # noqa: E402
+
 from drivesfm.io import read_image  # noqa: E402
 from drivesfm.segmentation import classes  # noqa: E402
 from drivesfm.segmentation.onnx_model import OnnxSegmenter, resize_nearest  # noqa: E402
 
 FRAMES = REPO / ".." / "shared" / "data" / "kitti_odometry" / "sequences" / "06" / "image_0"
 TARGET_S = 0.3
-
-
-def cpu_model() -> str:
-    """CPU model name from /proc/cpuinfo (platform.processor() is empty on many Linux systems)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "?"
 
 
 def load_frames(n: int) -> tuple[list[np.ndarray], str]:
@@ -68,10 +58,7 @@ def main() -> None:
     if args.no_fuse_argmax:
         onnx_conf["fuse_argmax"] = False
 
-    print(f"machine: {platform.machine()} processor: {platform.processor() or cpu_model()} "
-          f"os.cpu_count: {os.cpu_count()} sched_getaffinity: "
-          f"{len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else '?'}")
-    print(f"python {platform.python_version()} on {platform.platform()}")
+    print_machine()
     import onnxruntime
 
     t = time.perf_counter()

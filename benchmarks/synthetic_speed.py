@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import sys
 import time
@@ -25,6 +24,8 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from machine import print_machine  # noqa: E402
 
 from drivesfm.config import merge  # noqa: E402
 from drivesfm.datasets import synthetic  # noqa: E402
@@ -46,11 +47,7 @@ def main() -> None:
                                    ("seed", args.seed)) if v is not None}
     conf = merge(synthetic.default_conf, overrides, where="dataset")
 
-    print(f"machine: {platform.machine()} processor: {platform.processor() or '?'} "
-          f"os.cpu_count: {os.cpu_count()} sched_getaffinity: "
-          f"{len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else '?'}")
-    print(f"python {platform.python_version()} numpy {np.__version__} opencv {cv2.__version__} "
-          f"on {platform.platform()}")
+    print_machine()
     if hasattr(os, "getloadavg"):
         print("load average (1, 5, 15 min): " + ", ".join(f"{v:.2f}" for v in os.getloadavg()))
 

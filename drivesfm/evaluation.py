@@ -30,7 +30,7 @@ def evaluate_trajectory(names: list[str], gt: dict[str, np.ndarray], est: dict[s
     Returns a JSON-ready dict with the metrics, the counts, the Sim(3) scale,
     the aligned estimate and per-frame errors.
     """
-    from evo.core import metrics, sync  # noqa: F401  (sync keeps evo's import order)
+    from evo.core import metrics
     from evo.core.trajectory import PosePath3D
     from evo.main_ape import ape
     from evo.main_rpe import rpe

@@ -5,7 +5,7 @@ import pytest
 
 from drivesfm import features, matching
 from drivesfm.io import InputError, atomic_path, read_image, write_json
-from drivesfm.sequence import Camera, Sequence, read_poses, write_poses, write_sequence_meta
+from drivesfm.sequence import Camera, Sequence, read_poses, write_sequence_meta
 
 
 def test_atomic_dir_leaves_nothing_on_failure(tmp_path):

@@ -14,7 +14,6 @@ from scipy.spatial.transform import Rotation
 
 from drivesfm import refinement
 from drivesfm.config import ConfigError
-from drivesfm.refinement import bundle_adjustment as ba
 from drivesfm.refinement import dense, synthetic
 from drivesfm.refinement import keypoint_adjustment as ka
 

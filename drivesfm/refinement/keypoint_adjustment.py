@@ -378,7 +378,6 @@ class _SubProblem:
 
 def _solve_tracks(x0, bound, free, node_track, t_count, ea, eb, w, mu, pid, features, loss, c):
     """Batched LM over all tracks; the problem is re-compacted as tracks converge."""
-    k = len(x0)
     etrack = node_track[ea]
     lo, hi = x0 - bound, x0 + bound
     x = x0.copy()
