@@ -39,7 +39,7 @@ BA:
   refine_extrinsics: true
   refine_intrinsics: false
   min_track_length: 2
-  prior_weight: 0.0         # weight of the reprojection error to the keypoints, 1/px^2
+  prior_weight: 0.01        # weight of the reprojection error to the keypoints, 1/px^2 (0 = as Pixel-Perfect SfM)
   references:
     loss: {name: cauchy, params: [0.25]}
     iters: 100

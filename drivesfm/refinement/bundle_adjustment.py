@@ -50,7 +50,7 @@ default_conf: dict[str, Any] = {
     "refine_extrinsics": True,
     "refine_intrinsics": False,       # fx, fy, cx, cy (f, cx, cy for SIMPLE_PINHOLE)
     "min_track_length": 2,            # observations with a feature patch
-    "prior_weight": 0.0,              # weight of the reprojection error to the keypoints (1/px^2)
+    "prior_weight": 0.01,             # weight of the reprojection error to the keypoints (1/px^2); 0 = pixsfm
     "references": {
         "loss": {"name": "cauchy", "params": [0.25]},
         "iters": 100,
