@@ -100,7 +100,7 @@ refine:
     refine_extrinsics: true
     refine_intrinsics: false
     min_track_length: 2
-    prior_weight: 0.0
+    prior_weight: 0.01
     references:
       loss:
         name: cauchy
