@@ -38,11 +38,15 @@ def experiment_records(exp_show: list[dict]) -> list[dict]:
                 "time_min": m.get("time_min"),
             })
 
+    def label(entry: dict) -> str:
+        rev = str(entry.get("rev", ""))
+        return entry.get("name") or (rev if rev == "workspace" else rev[:7])
+
     for commit in exp_show:
-        visit(commit, commit.get("name") or str(commit.get("rev", ""))[:7])
+        visit(commit, label(commit))
         for exp in commit.get("experiments") or []:
             for rev in exp.get("revs") or []:
-                visit(rev, rev.get("name") or str(rev.get("rev", ""))[:7])
+                visit(rev, label(rev))
     return records
 
 
@@ -68,16 +72,17 @@ def write_sweep(records: list[dict], out_dir: Path) -> tuple[Path, Path]:
         raise SystemExit("no experiment metrics found: run `dvc exp run` (or a queued sweep) first")
     md_path, png_path = out_dir / "sweep.md", out_dir / "sweep_ate_vs_k.png"
     lines = ["# Temporal window sweep", "",
-             "| Experiment | Variant | K | ATE (m) | Registered | Pairs | Time (min) |",
-             "|---|---|---|---|---|---|---|"]
+             "| Experiment | Dataset | Variant | K | ATE (m) | Registered | Pairs | Time (min) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in df.itertuples(index=False):
-        lines.append(f"| {r.experiment} | {r.label} | {r.k if r.k is not None else '—'} | "
+        lines.append(f"| {r.experiment} | {r.dataset} | {r.label} | {r.k if r.k is not None else '—'} | "
                      f"{fmt(r.ate_rmse_m, 4)} | {r.registered} | {r.num_pairs} | {fmt(r.time_min, 2)} |")
     lines += ["", f"![ATE vs K]({png_path.name})", ""]
     fig, ax = plt.subplots(figsize=(6, 4))
-    for label, group in df.dropna(subset=["k"]).groupby("label", sort=False):
+    several = df["dataset"].nunique() > 1
+    for (dataset, label), group in df.dropna(subset=["k"]).groupby(["dataset", "label"], sort=False):
         group = group.dropna(subset=["ate_rmse_m"]).drop_duplicates("k").sort_values("k")
-        ax.plot(group["k"], group["ate_rmse_m"], "o-", label=label)
+        ax.plot(group["k"], group["ate_rmse_m"], "o-", label=f"{label} ({dataset})" if several else label)
     ax.set_xlabel("temporal window K (frames)")
     ax.set_ylabel("ATE RMSE (m)")
     ax.set_yscale("log")

@@ -24,6 +24,6 @@ def test_records_and_outputs_from_exp_show(tmp_path):
         ("exp-k3", "temporal", 3), ("exp-k10", "semantic", 10), ("main", "semantic", 5)}
     md, png = write_sweep(records, tmp_path)
     text = md.read_text()
-    assert "| exp-k3 | temporal | 3 | 0.9000 |" in text
-    assert "| exp-k10 | semantic | 10 | — |" in text  # failed run: no ATE
+    assert "| exp-k3 | synthetic | temporal | 3 | 0.9000 |" in text
+    assert "| exp-k10 | synthetic | semantic | 10 | — |" in text  # failed run: no ATE
     assert png.stat().st_size > 1000
