@@ -15,13 +15,15 @@ from drivesfm.sequence import Sequence, write_poses
 from drivesfm.stage import run, variant_arg
 
 
-def load_estimate(model_dir: Path) -> dict:
+def load_model(model_dir: Path):
+    """(camera poses by name, COLMAP mean reprojection error) of a model; empty if mapping failed."""
     import pycolmap
 
     sparse = model_dir / "sparse"
     if not sparse.is_dir():
-        return {}
-    return mapping.camera_poses(pycolmap.Reconstruction(str(sparse)))
+        return {}, float("nan")
+    rec = pycolmap.Reconstruction(str(sparse))
+    return mapping.camera_poses(rec), rec.compute_mean_reprojection_error()
 
 
 def main(params, args):
@@ -31,10 +33,11 @@ def main(params, args):
     mapped, refined = read_json(mapped_dir / "summary.json"), read_json(refined_dir / "summary.json")
     ka = read_json(Path("features/refined") / name / "summary.json")
     pairs_summary = read_json(Path("pairs") / name / "summary.json")
-    result = evaluation.evaluate_trajectory(sequence.names, sequence.poses, load_estimate(refined_dir),
-                                            params.evaluation)
-    before_ba = evaluation.evaluate_trajectory(sequence.names, sequence.poses,
-                                               load_estimate(mapped_dir), params.evaluation)
+    final_poses, final_error = load_model(refined_dir)
+    mapped_poses, mapped_error = load_model(mapped_dir)
+    result = evaluation.evaluate_trajectory(sequence.names, sequence.poses, final_poses, params.evaluation)
+    before_ba = evaluation.evaluate_trajectory(sequence.names, sequence.poses, mapped_poses,
+                                               params.evaluation)
     times = refined["stage_times"]
     metrics = {
         "variant": name, "label": variant.label,
@@ -47,7 +50,8 @@ def main(params, args):
         "num_with_gt": result["num_with_gt"], "num_evaluated": result["num_evaluated"],
         "registered_ratio": result["registered_ratio"],
         "ate_rmse_m_before_ba": before_ba["ate"]["rmse"],
-        "reprojection_error_px": mapped.get("mean_reprojection_error_px"),
+        "reprojection_error_px": final_error,
+        "reprojection_error_mapped_px": mapped_error,
         "reprojection_error_before_ba_px": refined.get("reprojection_error_before_px"),
         "reprojection_error_after_ba_px": refined.get("reprojection_error_after_px"),
         "keypoint_adjustment": bool(ka.get("applied")), "bundle_adjustment": bool(refined.get("applied")),

@@ -70,8 +70,9 @@ def main(params, args):
         lines.append("")
     lines += ["## Details", "",
               "| Variant | ATE mean / median / max (m) | RPE trans. RMSE (m) | Scale | Models | "
-              "ATE before BA (m) | Reproj. error mapped → BA before / after (px) | Stage times (s) |",
-              "|---|---|---|---|---|---|---|---|"]
+              "ATE before BA (m) | Reproj. error mapped → final (px) | BA's own before / after (px) | "
+              "Stage times (s) |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for m in metrics:
         times = ", ".join(f"{k} {v:.1f}" for k, v in m["stage_times_s"].items())
         refine = "KA+BA" if m["keypoint_adjustment"] and m["bundle_adjustment"] else (
@@ -80,12 +81,14 @@ def main(params, args):
                      f"{report.fmt(m['ate_max_m'])} | {report.fmt(m['rpe_trans_rmse_m'])} | "
                      f"{report.fmt(m['scale'])} | {m['num_models']} | "
                      f"{report.fmt(m['ate_rmse_m_before_ba'], 4)} | "
-                     f"{report.fmt(m['reprojection_error_px'])} → "
+                     f"{report.fmt(m['reprojection_error_mapped_px'])} → "
+                     f"{report.fmt(m['reprojection_error_px'])} | "
                      f"{report.fmt(m['reprojection_error_before_ba_px'])} / "
                      f"{report.fmt(m['reprojection_error_after_ba_px'])} | {times} |")
     lines += ["", f"Featuremetric refinement: **{refine}** (keypoint adjustment before mapping, "
-              "bundle adjustment after; `-S refine=off` switches both off). The reprojection errors "
-              "before/after BA are measured by the featuremetric BA on the observations it refines.", ""]
+              "bundle adjustment after; `-S refine=off` switches both off). Reprojection errors "
+              "mapped → final are COLMAP's mean over 3D points; BA's own are means over the "
+              "observations it refines.", ""]
     lines += ["", "## Trajectories (top view)", "", "![trajectories](figures/trajectories.png)", "",
               "## Per-frame errors", "", "![frame errors](figures/frame_errors.png)", ""]
     if mask_fig:
