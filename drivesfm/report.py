@@ -49,6 +49,15 @@ def markdown_table(df: pd.DataFrame) -> str:
     return "\n".join([header, sep, *body])
 
 
+def reference_table(reference: dict, labels: dict[str, str]) -> list[str]:
+    """Markdown lines with a dataset's published reference results, labelled as such."""
+    lines = ["Published reference values (not produced by this run):", "",
+             "| Method | ATE (m) | Time (min) |", "|---|---|---|"]
+    lines += [f"| {labels.get(k, k)} (reference) | {v['ate_m']} | {v['time_min']} |"
+              for k, v in reference["rows"].items()]
+    return lines + [""]
+
+
 def top_view_axes(positions: np.ndarray) -> np.ndarray:
     """The two principal directions of the ground-truth path (a top view for any world frame)."""
     centred = positions - positions.mean(axis=0)

@@ -63,11 +63,7 @@ def main(params, args):
     reference = getattr(datasets.dataset_module(params.dataset.name), "reference_results", None)
     ref = reference(params.dataset) if reference else None
     if ref:
-        lines += ["Published reference values (not produced by this run):", "",
-                  "| Method | ATE (m) | Time (min) |", "|---|---|---|"]
-        lines += [f"| {labels.get(k, k)} (reference) | {v['ate_m']} | {v['time_min']} |"
-                  for k, v in ref["rows"].items()]
-        lines.append("")
+        lines += report.reference_table(ref, labels)
     lines += ["## Details", "",
               "| Variant | ATE mean / median / max (m) | RPE trans. RMSE (m) | Scale | Models | "
               "ATE before BA (m) | Reproj. error mapped → final (px) | BA's own before / after (px) | "
