@@ -104,10 +104,6 @@ class PairMatcher:
                                  unit_descriptors(feats["descriptors"]))
         return self._cache[name]
 
-    def forget(self, name: str) -> None:
-        """Drop an image's cached matcher inputs (bounded memory on long sequences)."""
-        self._cache.pop(name, None)
-
     def match(self, name0: str, feats0: dict, name1: str, feats1: dict) -> dict:
         import pycolmap
 
