@@ -17,11 +17,11 @@ setup: $(BIN)/.installed  ## create .venv with the pinned dependencies
 repro: setup  ## run the whole ablation on the embedded synthetic sequence
 	dvc repro
 
-test: setup  ## the test suite CI runs (slow tests excluded)
-	$(BIN)/python -m pytest -q
+test: setup  ## the test suite CI runs (slow tests excluded), one file per worker on 2 processes
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 test-all: setup  ## include tests marked slow
-	$(BIN)/python -m pytest -q -m "slow or not slow"
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "slow or not slow"
 
 params: setup  ## rewrite params.yaml from conf/ (what `dvc exp run` does) after editing conf/
 	$(BIN)/python -m drivesfm.config

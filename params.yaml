@@ -109,6 +109,8 @@ mapper:
     align: points
     min_inliers: 30
     max_error: 0.05
+    refine: junctions
+    junction_frames: 60
 refine:
   enabled: true
   dense_features:

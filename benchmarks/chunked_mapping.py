@@ -4,6 +4,7 @@ Usage (from the repository root):
 
     .venv/bin/python benchmarks/chunked_mapping.py --cache DIR [--frames 411 1000]
         [--modes single chunked] [--length 200] [--overlap 30] [--align points]
+        [--refine junctions|global]
 
 For each route length it prepares the mapper's inputs once and caches them in
 ``DIR/syn<frames>/`` (the synthetic route of the default dataset config extended to
@@ -154,6 +155,7 @@ def main() -> None:
     parser.add_argument("--length", type=int, help="mapper.chunks.length (default: params.yaml)")
     parser.add_argument("--overlap", type=int, help="mapper.chunks.overlap (default: params.yaml)")
     parser.add_argument("--align", choices=["points", "centres"], help="mapper.chunks.align")
+    parser.add_argument("--refine", choices=["junctions", "global"], help="mapper.chunks.refine")
     parser.add_argument("--json", type=Path, help="also write the results here")
     parser.add_argument("--run-one", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--conf", type=Path, help=argparse.SUPPRESS)
@@ -181,7 +183,7 @@ def main() -> None:
             print(f"preparing {frames} frames (load {fmt_load(os.getloadavg())})", flush=True)
             inputs.append(prepare(frames, args.cache, params))
     mapper = to_dict(params.mapper)
-    for key in ("length", "overlap", "align"):
+    for key in ("length", "overlap", "align", "refine"):
         if getattr(args, key) is not None:
             mapper["chunks"][key] = getattr(args, key)
     rows = []

@@ -52,6 +52,11 @@ default_conf: dict[str, Any] = {
     # Sim(3) inlier threshold: points, relative to their median depth; centres, relative to the
     # median distance between consecutive frames
     "max_error": 0.05,
+    # after the merge: junctions = bundle adjustment around each chunk junction only (the
+    # chunks were adjusted on their own; memory bounded by the junction, not the route);
+    # global = COLMAP's iterative global refinement of the whole merged model
+    "refine": "junctions",
+    "junction_frames": 60,  # frames adjusted around each junction (refine: junctions)
 }
 rules = {
     "length": integer(min=0),
@@ -59,6 +64,8 @@ rules = {
     "align": choice("points", "centres"),
     "min_inliers": integer(min=3),
     "max_error": number(above=0),
+    "refine": choice("junctions", "global"),
+    "junction_frames": integer(min=2),
 }
 
 
@@ -300,12 +307,15 @@ def reconstruct_chunked(db_path: Path, image_ids: list[int], names: list[str], c
     t = time.perf_counter()
     for merged in models:
         mapper.begin_reconstruction(merged)
-        mapper.iterative_global_refinement(
-            options.ba_global_max_refinements, options.ba_global_max_refinement_change,
-            mapper_options, options.get_global_bundle_adjustment(), options.get_triangulation(), False)
+        if c.refine == "global":
+            mapper.iterative_global_refinement(
+                options.ba_global_max_refinements, options.ba_global_max_refinement_change,
+                mapper_options, options.get_global_bundle_adjustment(), options.get_triangulation(), False)
+        else:
+            refine_junctions(mapper, options, c, junction_frames(results, merged, image_ids))
         mapper.filter_frames(mapper_options)
         mapper.end_reconstruction(False)
-    log.info("global refinement of %d model(s) in %.1f s", len(models), time.perf_counter() - t)
+    log.info("%s refinement of %d model(s) in %.1f s", c.refine, len(models), time.perf_counter() - t)
     models.sort(key=lambda r: (-r.num_reg_images(), -r.num_points3D()))
     registered = set().union(*(set(r.reg_image_ids()) for r in models)) if models else set()
     for res in results:
@@ -315,6 +325,33 @@ def reconstruct_chunked(db_path: Path, image_ids: list[int], names: list[str], c
              "num_merged": sum(1 for r in results if r["alignment"] and "failed" not in r["alignment"]),
              "unregistered_frames": [i for i, iid in enumerate(image_ids) if iid not in registered]}
     return models, stats
+
+
+def junction_frames(results: list[dict], merged, image_ids: list[int]) -> list[int]:
+    """The image id at the middle of each overlap between consecutive chunks both in ``merged``."""
+    reg = set(merged.reg_image_ids())
+    out = []
+    for prev, res in zip(results, results[1:]):
+        if res["alignment"] is None or "failed" in res["alignment"]:
+            continue
+        start, stop = res["range"][0], prev["range"][1]
+        middle = [iid for iid in image_ids[start:stop] if iid in reg]
+        if middle:
+            out.append(middle[len(middle) // 2])
+    return out
+
+
+def refine_junctions(mapper, options, conf, centres: list[int]) -> None:
+    """Bundle adjustment of the ``conf.junction_frames`` frames most connected to each junction's
+    middle frame (COLMAP's local refinement: adjust, merge and complete tracks, filter, repeat);
+    the frames observing its points outside that set are held fixed, so every chunk keeps the
+    gauge it was aligned to, and memory depends on the junction, not on the route."""
+    mapper_options = options.get_mapper()
+    mapper_options.ba_local_num_images = int(conf.junction_frames)
+    ba = options.get_local_bundle_adjustment()
+    for image_id in centres:
+        mapper.iterative_local_refinement(options.ba_local_max_refinements, options.ba_local_max_refinement_change,
+                                          mapper_options, ba, options.get_triangulation(), image_id)
 
 
 def _sum_methods(results: list[dict]) -> dict:

@@ -60,10 +60,12 @@ def single(long_street):
     return rec, stats
 
 
-@pytest.fixture(scope="module")
-def chunked(long_street):
+@pytest.fixture(scope="module", params=["junctions", "global"])
+def chunked(long_street, request):
+    """Merged, then refined around each junction (the default) or over the whole model."""
     image_dir, names, poses, feats, matches = long_street
-    rec, stats = mapping.reconstruct(image_dir, names, CAMERA, feats, matches, {"chunks": CHUNKS})
+    conf = {"chunks": {**CHUNKS, "refine": request.param}}
+    rec, stats = mapping.reconstruct(image_dir, names, CAMERA, feats, matches, conf)
     return rec, stats
 
 

@@ -331,18 +331,30 @@ def test_a_one_frame_sequence_runs_to_a_report(workspace, tmp_path):
 
 
 def test_changing_the_window_reruns_only_the_windowed_variants(workspace):
-    proc = sh([sys.executable, "-m", "dvc", "exp", "run", "-S", "temporal.k=3"], workspace)
-    ran = ran_stages(proc.stdout + proc.stderr)
-    windowed = {f"{s}@{v}" for v in ("temporal", "semantic", "moving")
-                for s in ("pair", "match", "refine_keypoints", "map", "refine_bundle", "road", "evaluate")}
-    stage_names = set(yaml.safe_load((workspace / "dvc.yaml").read_text())["stages"])
-    windowed = {s for s in windowed if s.split("@")[0] in stage_names}
-    assert ran == windowed | {"report"}, ran
-    params = yaml.safe_load((workspace / "params.yaml").read_text())
-    assert params["variants"]["temporal"]["pairs"]["k"] == 3
-    m = json.loads((workspace / "metrics" / "temporal.json").read_text())
-    n = TINY["num_frames"]
-    assert m["num_pairs"] == n * 3 - 6
+    """`dvc exp run -S temporal.k=3` re-runs the windowed variants' stages and the report.
+
+    Checked without running the work (the BA test above runs a real `dvc exp run`): the
+    stages whose declared params change (`dvc status`) are the windowed pair and match
+    stages and the report, and everything downstream of them (`dvc repro --dry --force-downstream`) is
+    the windowed variants' chain and the report, so the exhaustive baseline is untouched."""
+    sh([sys.executable, "-m", "drivesfm.config", "temporal.k=3"], workspace)
+    try:
+        params = yaml.safe_load((workspace / "params.yaml").read_text())
+        assert params["variants"]["temporal"]["pairs"]["k"] == 3
+        assert params["variants"]["baseline"]["pairs"]["k"] is None
+        variants = ("temporal", "semantic", "moving")
+        changed = set(json.loads(dvc("status", "--json", cwd=workspace).stdout))
+        # the report reads every variant's pairing (its table names the K)
+        assert changed == {f"{s}@{v}" for s in ("pair", "match") for v in variants} | {"report"}, changed
+        proc = dvc("repro", "--dry", "--force-downstream", cwd=workspace)
+        ran = ran_stages(proc.stdout + proc.stderr)
+        chain = ("pair", "match", "refine_keypoints", "map", "refine_bundle", "road", "evaluate")
+        stage_names = set(yaml.safe_load((workspace / "dvc.yaml").read_text())["stages"])
+        windowed = {f"{s}@{v}" for v in variants for s in chain if s in stage_names}
+        assert ran == windowed | {"report"}, ran
+    finally:
+        restore(workspace)
+    assert "up to date" in dvc("status", cwd=workspace).stdout
 
 
 def test_corrupt_image_fails_naming_the_file_without_partial_output(workspace, tmp_path):

@@ -41,3 +41,5 @@ chunks:
   align: points     # Sim(3) from shared 3D points (points) or shared camera centres (centres)
   min_inliers: 30
   max_error: 0.05
+  refine: junctions # after the merge: bundle adjustment around each junction (junctions) or of the whole model (global)
+  junction_frames: 60
