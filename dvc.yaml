@@ -202,6 +202,7 @@ stages:
       deps:
         - stages/road.py
         - drivesfm/road.py
+        - drivesfm/scale_drift.py
         - drivesfm/cityscapes.py
         - data/sequence/frames.txt
         - data/sequence/camera.json
@@ -233,6 +234,7 @@ stages:
         - models/mapped/${key}
         - models/refined/${key}
         - road/${key}/summary.json
+        - road/${key}/trajectory.txt
       params:
         - evaluation
         - variants.${key}.label

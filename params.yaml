@@ -186,6 +186,15 @@ road:
     min_range_m: 2.0
     max_range_m: 20.0
     stride: 1
+  drift:
+    enabled: true
+    window: 5
+    min_points: 30
+    min_frames: 5
+    smoothness: 200.0
+    huber: 0.03
+    prior: 0.001
+    iterations: 10
 variants:
   baseline:
     label: Baseline

@@ -52,6 +52,7 @@ MODEL = "sparse"
 ROAD_FRAMES = "frames.csv"
 ORTHOPHOTO = "orthophoto.png"
 SURFACE = "surface.ply"
+ROAD_TRAJECTORY = "trajectory.txt"  # road/<variant>/: the drift-corrected path (poses.txt format), metres
 KEYPOINT_STATES = "states.h5"  # features/moving: a policy-`moving` state per keypoint of features/all
 
 
@@ -262,9 +263,11 @@ def read_model(folder: str | Path):
 #: Columns of ``road/<variant>/frames.csv``: per frame whether it is registered, its road
 #: pixels, the road points near it and the plane's inliers, the plane's tilt (deg), the
 #: camera height above it (model units, and metres at the road scale), the camera's
-#: top-view position on the orthophoto (m), and why there is no height (``kind``, ``reason``).
+#: top-view position on the orthophoto (m), and why there is no height (``kind``, ``reason``); then
+#: the scale-drift correction's road points observed by the frame's window, its local height
+#: (model units, levelled) and the smoothed scale used for the frame (metres per model unit).
 ROAD_COLUMNS = ("name", "registered", "road_pixels", "window_points", "inliers", "tilt_deg", "height",
-                "height_m", "u_m", "v_m", "kind", "reason")
+                "height_m", "u_m", "v_m", "kind", "reason", "local_points", "local_height", "local_scale")
 
 
 def write_road_frames(path: str | Path, rows: list[dict]) -> None:

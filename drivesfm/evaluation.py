@@ -11,7 +11,10 @@ A monocular reconstruction has an arbitrary scale. The ATE is taken after
   then SE(3): the reference experiment's protocol.
 
 ``evaluation.alignment`` picks the headline (``ate``, the aligned trajectory and the
-per-frame errors); all three are in ``ate_by_alignment``. The scale errors are given
+per-frame errors); all three are in ``ate_by_alignment``. :func:`drift_corrected_ate` is an
+additional number, never the headline: the ATE of the road stage's drift-corrected path
+(the camera path re-scaled frame by frame with the camera-height prior,
+:mod:`drivesfm.scale_drift`), already in metres. The scale errors are given
 against the Sim(3) scale. RPE is Sim(3)-aligned. Only frames that are both registered
 and have a ground-truth pose enter the metrics; the counts are reported beside them,
 because an ATE over half the frames is not comparable with one over all.
@@ -130,6 +133,18 @@ def evaluate_trajectory(names: list[str], gt: dict[str, np.ndarray], est: dict[s
         for i, n in enumerate(common)
     ]
     return out
+
+
+def drift_corrected_ate(names: list[str], gt: dict[str, np.ndarray], corrected: dict[str, np.ndarray],
+                        conf=None) -> dict:
+    """ATE RMSE of the drift-corrected path (metres, name -> 4x4): after Sim(3) (``sim3``) and after a
+    rigid SE(3) alignment at its own metric scale (``se3``), the error of that scale against the Sim(3)
+    one (%), and the frames evaluated; NaN where too few frames (e.g. no corrected path)."""
+    r = evaluate_trajectory(names, gt, corrected, conf, road_scale=1.0)
+    scale = r["scale"]
+    return {"sim3": r["ate_by_alignment"]["sim3"]["rmse"], "se3": r["ate_by_alignment"]["se3_road_scale"]["rmse"],
+            "scale_error_pct": 100.0 * (1.0 / scale - 1.0) if np.isfinite(scale) and scale > 0 else float("nan"),
+            "num_evaluated": r["num_evaluated"]}
 
 
 def top_view_axes(poses: np.ndarray) -> np.ndarray:

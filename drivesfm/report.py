@@ -49,13 +49,15 @@ ALIGNMENT_NAMES = {"sim3": "Sim(3)", "se3_road_scale": "SE(3) at the road scale"
                    "se3_path_length": "SE(3) at the path-length scale"}
 
 TABLE_COLUMNS = ["Method", "ATE (m)", "Time (min)", "Registered", "Pairs", "Road scale", "Scale error (%)",
-                 "ATE Sim(3) (m)", "ATE SE(3) road scale (m)", "ATE path length (m)"]
+                 "ATE Sim(3) (m)", "ATE SE(3) road scale (m)", "ATE path length (m)",
+                 "Drift-corrected by camera height: ATE Sim(3) (m)", "Drift-corrected by camera height: ATE SE(3) (m)"]
 
 
 def table_rows(metrics: list[dict]) -> pd.DataFrame:
     """The ablation table: Method | ATE (m) (the headline alignment) | Time (min) | Registered | Pairs,
     then the metric scale from the road (or "no scale"), its error against the Sim(3) scale,
-    and the ATE under each alignment."""
+    and the ATE under each alignment; last, the ATE of the path drift-corrected with the camera-height
+    prior (not the SfM result: :mod:`drivesfm.scale_drift`), after Sim(3) and at its own metric scale."""
     import pandas as pd
 
     rows = []
@@ -72,6 +74,8 @@ def table_rows(metrics: list[dict]) -> pd.DataFrame:
             "ATE Sim(3) (m)": fmt(m.get("ate_sim3_rmse_m"), 4),
             "ATE SE(3) road scale (m)": fmt(m.get("ate_se3_road_scale_rmse_m"), 4),
             "ATE path length (m)": fmt(m.get("ate_se3_path_length_rmse_m"), 4),
+            TABLE_COLUMNS[-2]: fmt(m.get("ate_drift_corrected_sim3_rmse_m"), 4),
+            TABLE_COLUMNS[-1]: fmt(m.get("ate_drift_corrected_se3_rmse_m"), 4),
         })
     return pd.DataFrame(rows, columns=TABLE_COLUMNS)
 
@@ -80,6 +84,36 @@ def no_scale_lines(metrics: list[dict]) -> list[str]:
     """One line per variant without a road scale, saying why."""
     return [f"- {m['label']}: no scale: {m.get('road_scale_reason') or 'no road result'}."
             for m in metrics if m.get("road_scale") is None]
+
+
+def no_drift_lines(metrics: list[dict]) -> list[str]:
+    """One line per variant whose path was not drift-corrected (but had a road scale), saying why."""
+    return [f"- {m['label']}: no drift correction: {m.get('drift_reason') or 'no road result'}."
+            for m in metrics if m.get("road_scale") is not None and not m.get("drift_corrected")]
+
+
+def drift_table(metrics: list[dict], roads: list[dict]) -> list[str]:
+    """Markdown lines: per variant the scale-drift correction (``road/<variant>/summary.json``'s
+    ``drift``): frames with a local height, the range of the smoothed scale relative to the road scale,
+    the level, and the corrected path's scale error against the Sim(3) scale."""
+    lines = ["| Variant | Drift-corrected | Frames with a local height | Scale range / road scale | Level | "
+             "Scale error of the corrected path (%) |", "|---|---|---|---|---|---|"]
+    for m, r in zip(metrics, roads):
+        d = r.get("drift") or {}
+        if d.get("applied"):
+            lines.append(f"| {m['label']} | yes | {d['num_frames_with_local_height']}/{d['num_frames']} | "
+                         f"{fmt(d.get('scale_min_rel'))} – {fmt(d.get('scale_max_rel'))} | {fmt(d.get('level'))} | "
+                         f"{fmt(m.get('drift_corrected_scale_error_pct'), 2)} |")
+        else:
+            lines.append(f"| {m['label']} | no: {d.get('reason') or 'no road result'} | "
+                         f"{d.get('num_frames_with_local_height', 0)}/{d.get('num_frames', m['num_registered'])} "
+                         "| — | — | — |")
+    return lines + [
+        "", "Drift correction (`road.drift`): each frame's camera height above the road plane through the "
+        "road points its neighbouring frames observe gives a local scale (known height / local height), "
+        "smoothed by robust regularised least squares; each step of the camera path is re-scaled by it "
+        "(rotations unchanged). It uses the camera-height prior, no ground truth; frames without a local "
+        "height take their neighbours' scale. The SfM trajectory and its ATE above stay the result.", ""]
 
 
 def markdown_table(df: pd.DataFrame) -> str:

@@ -23,7 +23,10 @@ height above the road, and the semantic labels say where the road is:
    scales (1.4826 MAD, and the interquartile range) as the uncertainty.
    A frame without road pixels or with too few road points gets no height, a model
    with too few road points or frames gets no scale; each says why.
-4. **Road surface** (with a scale only): each frame's road pixels are intersected
+4. **Scale drift** (with a scale, ``drift.enabled``): the camera height frame by frame, from the
+   road points each frame's neighbours observe, smoothed, re-scales the steps of the camera
+   path into a drift-corrected metric trajectory (:mod:`drivesfm.scale_drift`).
+5. **Road surface** (with a scale only): each frame's road pixels are intersected
    with its local plane (rays within ``surface.min_range_m`` .. ``max_range_m`` of the
    camera's foot point) and mosaicked top-down on a ``surface.resolution_m`` grid,
    keeping per cell the sample seen from closest. The result is an orthophoto in
@@ -40,6 +43,7 @@ from typing import Callable
 import cv2
 import numpy as np
 
+from . import scale_drift
 from .artifacts import ROAD_COLUMNS
 from .cityscapes import class_names, train_ids_of
 from .config import ConfigError, boolean, choice, integer, merge, number
@@ -68,6 +72,7 @@ default_conf = {
         "max_range_m": 20.0,
         "stride": 1,           # use every stride-th road pixel (rows and columns)
     },
+    "drift": scale_drift.default_conf,  # local scale from the camera height, drift-corrected path
 }
 rules = {
     "classes": class_names(min_len=1),
@@ -92,6 +97,7 @@ rules = {
         "max_range_m": number(above=0),
         "stride": integer(min=1),
     },
+    "drift": scale_drift.rules,
 }
 
 
@@ -159,12 +165,14 @@ class RoadResult:
     stats: dict = field(default_factory=dict)
     surface: "Surface | None" = None
     surface_reason: str | None = None
+    drift: "scale_drift.DriftResult | None" = None  # the drift-corrected path (None: not computed)
+    drift_summary: dict = field(default_factory=lambda: {"applied": False, "reason": "not computed"})
 
     @classmethod
     def without_model(cls, names: list[str], camera_height: float, reason: str = "no reconstruction"):
         """The result for a variant whose mapping failed: no frame, no scale."""
         return cls(check_camera_height(camera_height), [unregistered_row(n) for n in names], 0, 0,
-                   reason=reason, surface_reason="no scale")
+                   reason=reason, surface_reason="no scale", drift_summary={"applied": False, "reason": "no scale"})
 
     def frames_table(self) -> list[dict]:
         """One row per frame with every column of ``frames.csv`` (:data:`drivesfm.artifacts.ROAD_COLUMNS`;
@@ -183,7 +191,13 @@ class RoadResult:
         out["frames_without_height"] = {k: kinds.count(k) for k in FRAME_KINDS if k in kinds}
         out["surface"] = self.surface.describe() if self.surface is not None else None
         out["surface_reason"] = self.surface_reason
+        out["drift"] = self.drift_summary
         return out
+
+    def drift_poses(self) -> dict[str, np.ndarray]:
+        """The drift-corrected camera-to-world poses in metres (model frame): at the global road scale
+        where too few frames have a local height; empty without a road scale or with the correction off."""
+        return self.drift.poses() if self.drift is not None else {}
 
 
 def check_camera_height(value) -> float:
@@ -408,6 +422,29 @@ def model_scale(result: RoadResult, frames: Frames, planes: dict, conf) -> None:
             row["height_m"] = row["height"] * result.scale
 
 
+def drift_correction(result: RoadResult, rec, frames: Frames, pts: RoadPoints, is_road: np.ndarray,
+                     planes: dict, rows: dict[str, dict], conf) -> None:
+    """The scale-drift correction (:mod:`drivesfm.scale_drift`) into ``result.drift`` and the per-frame
+    rows (``local_points``, ``local_height``, ``local_scale``), or why there is none."""
+    dc = conf.drift
+    if not dc.enabled:
+        result.drift_summary = {"applied": False, "reason": "switched off (road.drift.enabled)"}
+        return
+    if result.scale is None:
+        result.drift_summary = {"applied": False, "reason": "no scale"}
+        return
+    observed = scale_drift.observed_road_points(rec, frames.names, pts.ids, is_road)
+    heights, counts = scale_drift.local_heights(frames, observed, pts.xyz, conf, dc, fit_local_plane)
+    road_heights = np.array([planes[n][2] if n in planes else np.nan for n in frames.names])
+    drift = scale_drift.correct(frames, road_heights, heights, counts, result.camera_height, result.scale, dc)
+    result.drift = drift
+    result.drift_summary = drift.summary(dc)
+    for k, name in enumerate(frames.names):
+        h = drift.local_height[k]
+        rows[name].update(local_points=int(counts[k]), local_height=float(h) if np.isfinite(h) else None,
+                          local_scale=float(drift.scale[k]))
+
+
 def analyse(rec, labels: Callable[[str], np.ndarray] | dict, names: list[str], camera_height: float,
             conf=None, image: Callable[[str], np.ndarray] | None = None) -> RoadResult:
     """Road points, local planes, per-frame camera heights, scale and (optionally) the road surface.
@@ -437,6 +474,7 @@ def analyse(rec, labels: Callable[[str], np.ndarray] | dict, names: list[str], c
     result = RoadResult(camera_height=camera_height, frames=[rows[n] for n in names],
                         num_points=len(pts.ids), num_road_points=int(is_road.sum()))
     model_scale(result, frames, planes, conf)
+    drift_correction(result, rec, frames, pts, is_road, planes, rows, conf)
     if not conf.surface.enabled:
         result.surface_reason = "switched off (road.surface.enabled)"
     elif result.scale is None:

@@ -1,5 +1,6 @@
 """Stage ``evaluate@<variant>``: ATE under three alignments (Sim(3), SE(3) at the road scale, SE(3) at
-the path-length scale) and RPE with evo.
+the path-length scale) and RPE with evo; and, as an additional number, the ATE of the road stage's
+drift-corrected path (``road/<variant>/trajectory.txt``, made with the camera-height prior).
 
 Evaluates the final (bundle-refined) model, and the model as mapped for
 comparison; the road scale comes from ``road/<variant>/summary.json``. Writes the
@@ -17,7 +18,7 @@ import pandas as pd
 
 from drivesfm import artifacts, evaluation, mapping, timing, variants
 from drivesfm.io import atomic_path, write_json
-from drivesfm.sequence import Sequence, write_poses
+from drivesfm.sequence import Sequence, read_poses, write_poses
 from drivesfm.stage import run, variant_arg
 
 FRAME_COLUMNS = ["frame", "name", "error", "error_m"]
@@ -48,6 +49,10 @@ def main(params, args):
     before_ba = evaluation.evaluate_trajectory(sequence.names, sequence.poses, mapped_poses,
                                                {**params.evaluation, "alignment": "sim3"})
     ate = result["ate_by_alignment"]
+    drift = road.get("drift") or {}
+    corrected = evaluation.drift_corrected_ate(
+        sequence.names, sequence.poses, read_poses(artifacts.road_dir(name) / artifacts.ROAD_TRAJECTORY),
+        params.evaluation)
     times = timing.stage_times(variants.method_stages(name, variant))
     known = [t for t in times.values() if t is not None]
     metrics = {
@@ -67,6 +72,12 @@ def main(params, args):
         "road_frames_with_height": road["num_frames_with_height"], "num_road_points": road["num_road_points"],
         # the camera height the road planes give at the ground truth's (Sim(3)) scale
         "road_camera_height_at_sim3_m": road.get("median_height", float("nan")) * result["scale"],
+        # not the SfM result: the path re-scaled frame by frame with the camera-height prior (road.drift)
+        "ate_drift_corrected_sim3_rmse_m": corrected["sim3"],
+        "ate_drift_corrected_se3_rmse_m": corrected["se3"],
+        "drift_corrected_scale_error_pct": corrected["scale_error_pct"],
+        "drift_corrected": bool(drift.get("applied")), "drift_reason": drift.get("reason"),
+        "drift_frames_with_local_height": drift.get("num_frames_with_local_height"),
         "path_length_scale": result["path_length_scale"],
         "path_length_scale_error_pct": result["path_length_scale_error_pct"],
         "num_frames": result["num_frames"], "num_registered": result["num_registered"],

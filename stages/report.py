@@ -100,12 +100,15 @@ def main(params, args):
              "(their number is in the details); Time counts every stage a variant needs (segmentation, "
              "extraction, pairing, matching, refinement, mapping), shared ones included. "
              "Road scale: metres per model unit from the road plane and the camera's known height "
-             f"({camera_height:g} m), without ground truth; its error is against the Sim(3) scale. The last "
+             f"({camera_height:g} m), without ground truth; its error is against the Sim(3) scale. The next "
              "three columns are the ATE after Sim(3), after scaling by the road scale and an SE(3) "
              "alignment, and after scaling to the ground truth's path length and SE(3) (the reference "
-             "protocol).", "",
+             "protocol). The two drift-corrected columns are not the SfM result: they are the ATE of the "
+             "camera path re-scaled frame by frame with the camera-height prior (`road.drift`, its own "
+             "table under Details), after Sim(3) and at its own metric scale with SE(3).", "",
              report.markdown_table(report.table_rows(metrics)), ""]
     lines += report.no_scale_lines(metrics) + ([""] if report.no_scale_lines(metrics) else [])
+    lines += report.no_drift_lines(metrics) + ([""] if report.no_drift_lines(metrics) else [])
     reference = getattr(datasets.dataset_module(params.dataset.name), "reference_results", None)
     ref = reference(params.dataset) if reference else None
     if ref:
@@ -116,6 +119,7 @@ def main(params, args):
               "mapped → final are COLMAP's mean over 3D points; BA's own are means over the "
               "observations it refines.", ""]
     lines += report.road_table(metrics, roads)
+    lines += report.drift_table(metrics, roads)
     lines += ["## Trajectories (top view)", "", "![trajectories](figures/trajectories.png)", "",
               "## Road surface (top view, metres at the road scale)", "",
               "Road pixels of every frame projected onto the frame's local road plane, seen from above "

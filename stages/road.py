@@ -5,12 +5,16 @@ Cityscapes trainIds ``data/masks/labels`` and the images. Writes ``road/<variant
 ``summary.json`` (scale, or null and the reason; its spread; counts; the orthophoto's
 georeference), ``frames.csv`` (each frame's camera height above its road plane, or
 why it has none), and with a scale ``orthophoto.png`` (top view of the road, metres,
-0 = not seen) and ``surface.ply`` (the same cells as points, model frame in metres).
+0 = not seen) and ``surface.ply`` (the same cells as points, model frame in metres), and
+``trajectory.txt``: the camera path corrected for scale drift with the camera-height prior
+(``road.drift``; poses.txt format, metres, model frame; the path at the global road scale when
+too few frames have a local height, empty without a road scale or with ``road.drift.enabled``
+false; the summary's ``drift`` says which and why).
 Params: ``road``, ``dataset.camera_height``.
 """
 from drivesfm import artifacts, road
 from drivesfm.io import atomic_path, read_image, read_label_image, write_png
-from drivesfm.sequence import Sequence
+from drivesfm.sequence import Sequence, write_poses
 from drivesfm.stage import run, variant_arg
 
 
@@ -29,6 +33,7 @@ def main(params, args):
             write_png(tmp / artifacts.ORTHOPHOTO, result.surface.image())
             artifacts.write_surface(tmp / artifacts.SURFACE, result.surface.points(), result.surface.intensity)
         artifacts.write_road_frames(tmp / artifacts.ROAD_FRAMES, result.frames_table())
+        write_poses(tmp / artifacts.ROAD_TRAJECTORY, result.drift_poses())
         artifacts.write_summary(tmp, result.summary())
 
 

@@ -128,3 +128,18 @@ def test_unknown_alignment_is_an_error_naming_it():
     gt, est = _scaled_loop()
     with pytest.raises(ConfigError, match="evaluation.alignment.*sim4"):
         evaluate_trajectory(list(gt), gt, est, {"alignment": "sim4"})
+
+
+def test_drift_corrected_path_is_evaluated_at_its_own_metric_scale():
+    from drivesfm.evaluation import drift_corrected_ate
+
+    gt = _loop()
+    R, t = _rot_z(0.3), np.array([1.0, 2.0, 0.5])
+    rigid = drift_corrected_ate(list(gt), gt, _sim3(gt, 1.0, R, t))
+    assert rigid["sim3"] < 1e-9 and rigid["se3"] < 1e-9 and abs(rigid["scale_error_pct"]) < 1e-6
+    big = drift_corrected_ate(list(gt), gt, _sim3(gt, 1.1, R, t))  # metric path 10 % too large
+    assert big["sim3"] < 1e-9 and big["se3"] > 0.5 and big["scale_error_pct"] == pytest.approx(10.0)
+    assert big["num_evaluated"] == len(gt)
+    none = drift_corrected_ate(list(gt), gt, {})  # no corrected path: no number
+    assert np.isnan(none["sim3"]) and np.isnan(none["se3"]) and np.isnan(none["scale_error_pct"])
+    assert none["num_evaluated"] == 0

@@ -53,6 +53,34 @@ def test_table_shows_road_scale_columns_and_says_when_there_is_no_scale():
     assert report.no_scale_lines(metrics) == ["- Baseline: no scale: 12 road points in the model (min 100)."]
 
 
+def test_drift_corrected_columns_and_table_say_what_was_corrected():
+    base = {"time_min": 1.0, "num_registered": 10, "num_frames": 10, "num_pairs": 9, "ate_rmse_m": 0.4,
+            "road_scale_error_pct": -0.4, "ate_sim3_rmse_m": 0.4, "ate_se3_road_scale_rmse_m": 0.5,
+            "ate_se3_path_length_rmse_m": 0.45}
+    metrics = [{**base, "label": "+temporal", "road_scale": 5.0, "drift_corrected": True,
+                "ate_drift_corrected_sim3_rmse_m": 0.2, "ate_drift_corrected_se3_rmse_m": 0.25,
+                "drift_corrected_scale_error_pct": -0.3},
+               {**base, "label": "Baseline", "road_scale": 5.0, "drift_corrected": False,
+                "drift_reason": "3 frames with a local road height (min 5): the global scale is kept",
+                "ate_drift_corrected_sim3_rmse_m": 0.4, "ate_drift_corrected_se3_rmse_m": 0.5}]
+    df = report.table_rows(metrics)
+    assert list(df.columns[-2:]) == ["Drift-corrected by camera height: ATE Sim(3) (m)",
+                                     "Drift-corrected by camera height: ATE SE(3) (m)"]
+    md = report.markdown_table(df)
+    assert "| +temporal | 0.4000 | 1.00 | 10/10 | 9 | 5.0000 | -0.40 | 0.4000 | 0.5000 | 0.4500 | 0.2000 | 0.2500 |" in md
+    assert report.no_drift_lines(metrics) == [
+        "- Baseline: no drift correction: 3 frames with a local road height (min 5): the global scale is kept."]
+    roads = [{"drift": {"applied": True, "num_frames_with_local_height": 9, "num_frames": 10,
+                        "scale_min_rel": 0.95, "scale_max_rel": 1.2, "level": 0.98}},
+             {"drift": {"applied": False, "reason": "3 frames with a local road height (min 5): the global "
+                        "scale is kept", "num_frames_with_local_height": 3, "num_frames": 10}}]
+    lines = report.drift_table(metrics, roads)
+    assert "| +temporal | yes | 9/10 | 0.950 – 1.200 | 0.980 | -0.30 |" in lines
+    assert any(line.startswith("| Baseline | no: 3 frames with a local road height") and "| 3/10 |" in line
+               for line in lines)
+    assert any("camera-height prior" in line for line in lines)
+
+
 def test_mask_provenance_names_backend_threshold_and_policy():
     from drivesfm import report
 

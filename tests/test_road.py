@@ -287,3 +287,130 @@ def test_model_image_outside_the_sequence_is_named(scene):
 
     with pytest.raises(InputError, match="not frames of the sequence, first 000086.png"):
         road.analyse(scene["rec"], scene["labels"], scene["names"][1:], 1.6)
+
+
+# ------------------------------------------------------------------------- scale drift
+
+DRIFT = 0.4  # the model's scale grows by 40 % from the first frame of the straight to the last
+
+
+def drift_warp(X):
+    """World -> drifted world: at x the local scale is f(x) = 1 + DRIFT (10 - x) / 30, the road (z = 0)
+    stays a plane and the camera's height above it becomes 1.6 f(x)."""
+    x, y, z = X[..., 0], X[..., 1], X[..., 2]
+    f = 1 + DRIFT * (10 - x) / 30
+    g = (x - 10) - DRIFT / 60 * (10 - x) ** 2  # the integral of f from 10 to x
+    return np.stack([g, f * y, f * z], axis=-1)
+
+
+@pytest.fixture(scope="module")
+def drifted(scene):
+    """The scene's model with the drift injected (points and camera centres; rotations kept)."""
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(scene["rec"])
+    for pid in rec.point3D_ids():
+        rec.points3D[pid].xyz = to_model(drift_warp(to_world(rec.points3D[pid].xyz[None], *SIM3)), *SIM3)[0]
+    for img in rec.images.values():
+        centre = to_model(drift_warp(to_world(img.projection_center()[None], *SIM3)), *SIM3)[0]
+        R_cw = img.cam_from_world().rotation.matrix()
+        rec.frames[img.frame_id].rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(R_cw), -R_cw @ centre)
+    return rec
+
+
+def test_drift_correction_removes_an_injected_scale_drift(scene, drifted):
+    """A 40 % scale drift along the straight: the SfM path at one scale is off by decimetres after
+    Sim(3); re-scaled frame by frame with the camera height it is the metric path again, at the right
+    scale without ground truth. 30 frames only: the smoothing is shortened (smoothness 10)."""
+    from drivesfm.evaluation import drift_corrected_ate, evaluate_trajectory
+    from drivesfm.mapping import camera_poses
+
+    names, gt = scene["names"], scene["poses"]
+    res = road.analyse(drifted, scene["labels"], names, scene["height"],
+                       {"surface": {"enabled": False}, "drift": {"smoothness": 10.0}})
+    before = evaluate_trajectory(names, gt, camera_poses(drifted), road_scale=res.scale)["ate_by_alignment"]
+    after = drift_corrected_ate(names, gt, res.drift_poses())
+    summary = res.summary()["drift"]
+    assert summary["applied"] and summary["num_frames_with_local_height"] == len(names)
+    assert summary["level"] == pytest.approx(1.0, abs=0.01)  # the road is flat: both heights agree
+    assert before["sim3"]["rmse"] > 0.15 and before["se3_road_scale"]["rmse"] > 0.3
+    assert after["sim3"] < 0.1 * before["sim3"]["rmse"]
+    assert after["se3"] < 0.08 and abs(after["scale_error_pct"]) < 0.5
+    # the per-frame scale follows the injected one: metres per model unit 1 / (SIM3 scale * f(x))
+    x = np.array([gt[n][0, 3] for n in names])
+    truth = 1 / (SIM3[0] * (1 + DRIFT * (10 - x) / 30))
+    local = np.array([f["local_scale"] for f in res.frames])
+    np.testing.assert_allclose(local, truth, rtol=0.04)  # the smoothing flattens the ends a little
+    assert np.median(np.abs(local / truth - 1)) < 0.01
+    assert np.ptp(local / truth) < 0.25 * np.ptp(truth / truth[0])  # most of the drift is followed
+    # the corrected camera heights are the known one, every frame
+    rows = res.frames_table()
+    assert all(r["local_height"] * r["local_scale"] == pytest.approx(1.6, rel=0.03) for r in rows)
+
+
+def test_drift_correction_without_drift_changes_little(result):
+    """The undrifted model: the per-frame scales stay within 1 % of the global one."""
+    d = result.summary()["drift"]
+    assert d["applied"] and d["scale_min_rel"] > 0.99 and d["scale_max_rel"] < 1.01
+
+
+def test_too_few_road_points_keep_the_global_scale_and_count_the_frames(scene, drifted):
+    from drivesfm.mapping import camera_poses
+
+    names = scene["names"]
+    res = road.analyse(drifted, scene["labels"], names, scene["height"],
+                       {"surface": {"enabled": False}, "drift": {"min_points": 10 ** 6}})
+    d = res.summary()["drift"]
+    assert not d["applied"] and "0 frames with a local road height (min 5)" in d["reason"]
+    assert d["num_frames_without_local_height"] == len(names) and d["num_frames_with_local_height"] == 0
+    model = camera_poses(drifted)
+    corrected = res.drift_poses()  # the model's path at the global road scale, rotations unchanged
+    for n in names:
+        np.testing.assert_allclose(corrected[n][:3, 3], model[n][:3, 3] * res.scale, atol=1e-9)
+        np.testing.assert_allclose(corrected[n][:3, :3], model[n][:3, :3], atol=1e-12)
+    assert all(r["local_scale"] == res.scale and r["local_height"] is None for r in res.frames_table())
+
+
+def test_frames_without_a_local_height_take_their_neighbours_scale(scene, drifted):
+    """Frames blind to the road (all labelled building) in the middle: counted, and their scale lies
+    between the scales on either side, not at the global one."""
+    labels = dict(scene["labels"])
+    blind = scene["names"][12:18]
+    for n in blind:
+        labels[n] = np.full_like(labels[n], 2)
+    res = road.analyse(drifted, labels, scene["names"], scene["height"],
+                       {"surface": {"enabled": False}, "drift": {"window": 0, "smoothness": 10.0}})
+    d = res.summary()["drift"]
+    rows = {r["name"]: r for r in res.frames_table()}
+    # a blind frame still observes the road points of the frames before it (their other observations
+    # are on road), so the first ones keep a height; the later ones see too few
+    without = [n for n in scene["names"] if rows[n]["local_height"] is None]
+    assert d["applied"] and d["num_frames_without_local_height"] == len(without) >= 3
+    assert set(without) <= set(blind) and all(rows[n]["local_points"] < 30 for n in without)
+    k0, k1 = scene["names"].index(without[0]) - 1, scene["names"].index(without[-1]) + 1
+    before, after = rows[scene["names"][k0]]["local_scale"], rows[scene["names"][k1]]["local_scale"]
+    inside = [rows[n]["local_scale"] for n in without]
+    assert all(min(before, after) - 1e-12 <= s <= max(before, after) + 1e-12 for s in inside)
+    assert np.ptp(inside) > 0.1 * abs(after - before)  # interpolated, not one flat value
+
+
+def test_drift_switched_off_or_without_a_scale(scene):
+    res = road.analyse(scene["rec"], scene["labels"], scene["names"], scene["height"],
+                       {"surface": {"enabled": False}, "drift": {"enabled": False}})
+    assert res.drift_poses() == {} and res.summary()["drift"] == {
+        "applied": False, "reason": "switched off (road.drift.enabled)"}
+    assert all(r["local_scale"] is None for r in res.frames_table())
+    res = road.analyse(scene["rec"], scene["labels"], scene["names"], scene["height"],
+                       {"min_road_points": 10 ** 7, "surface": {"enabled": False}})
+    assert res.drift_poses() == {} and res.summary()["drift"]["reason"] == "no scale"
+    assert road.RoadResult.without_model(scene["names"], 1.6).summary()["drift"]["applied"] is False
+
+
+def test_drift_config_errors(scene):
+    rec, labels, names = scene["rec"], scene["labels"], scene["names"]
+    with pytest.raises(ConfigError, match=r"road.drift: unknown key 'windw'"):
+        road.analyse(rec, labels, names, 1.6, {"drift": {"windw": 3}})
+    with pytest.raises(ConfigError, match="road.drift.huber"):
+        road.analyse(rec, labels, names, 1.6, {"drift": {"huber": 0}})
+    with pytest.raises(ConfigError, match="road.drift.min_points"):
+        road.analyse(rec, labels, names, 1.6, {"drift": {"min_points": 2}})

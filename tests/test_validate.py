@@ -42,6 +42,10 @@ def test_the_committed_params_are_valid():
     ("road.classes=[rood]", "road.classes: expected a list of 1+ Cityscapes class names"),
     ("road.ransac.threshold=0", "road.ransac.threshold: expected a number > 0, got 0 (int)"),
     ("+road.surface.bogus=1", "road.surface: unknown key 'bogus' (allowed keys: enabled,"),
+    ("+road.drift.bogus=1", "road.drift: unknown key 'bogus' (allowed keys: enabled,"),
+    ("road.drift.smoothness=-1", "road.drift.smoothness: expected a number >= 0, got -1 (int)"),
+    ("road.drift.prior=0", "road.drift.prior: expected a number > 0, got 0 (int)"),
+    ("road.drift.enabled=maybe", "road.drift.enabled: expected true or false, got 'maybe' (str)"),
     ("mapper.chunks.length=-1", "mapper.chunks.length: expected an integer >= 0, got -1 (int)"),
     ("mapper.chunks.align=poses", "mapper.chunks.align: expected one of points, centres"),
 ])

@@ -21,3 +21,12 @@ surface:
   min_range_m: 2.0     # ground distance from the camera's foot point
   max_range_m: 20.0
   stride: 1            # every stride-th road pixel
+drift:                 # scale-drift correction from the camera height frame by frame (drivesfm.scale_drift)
+  enabled: true        # writes road/<variant>/trajectory.txt and the drift-corrected ATE (not the headline)
+  window: 5            # frames each side whose observed road points fit a frame's local plane
+  min_points: 30       # fewer observed road points: that frame has no local height
+  min_frames: 5        # fewer frames with a local height: the global road scale is kept
+  smoothness: 200.0    # weight of the squared log-scale change between consecutive frames
+  huber: 0.03          # robust threshold on the log scale (about 3 %)
+  prior: 0.001         # pull of each frame's log scale towards the global road scale
+  iterations: 10       # reweighting rounds of the robust fit
