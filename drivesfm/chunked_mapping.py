@@ -345,13 +345,18 @@ def refine_junctions(mapper, options, conf, centres: list[int]) -> None:
     """Bundle adjustment of the ``conf.junction_frames`` frames most connected to each junction's
     middle frame (COLMAP's local refinement: adjust, merge and complete tracks, filter, repeat);
     the frames observing its points outside that set are held fixed, so every chunk keeps the
-    gauge it was aligned to, and memory depends on the junction, not on the route."""
+    gauge it was aligned to, and memory depends on the junction, not on the route. Then the
+    tracks of the whole model are completed and merged through the route's correspondences
+    (no adjustment) and the points filtered."""
     mapper_options = options.get_mapper()
     mapper_options.ba_local_num_images = int(conf.junction_frames)
     ba = options.get_local_bundle_adjustment()
     for image_id in centres:
         mapper.iterative_local_refinement(options.ba_local_max_refinements, options.ba_local_max_refinement_change,
                                           mapper_options, ba, options.get_triangulation(), image_id)
+    # the chunks' points of one scene point outside the adjusted frames too (no adjustment)
+    mapper.complete_and_merge_tracks(options.get_triangulation())
+    mapper.filter_points(mapper_options)
 
 
 def _sum_methods(results: list[dict]) -> dict:
