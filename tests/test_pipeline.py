@@ -2,8 +2,8 @@
 
 Checks the report and metrics of `dvc repro`; that cached outputs are
 deterministic, so forcing a stage leaves everything downstream up to date; that
-`dvc exp run` re-runs only what a changed param reaches (the window, a BA
-setting) and that switching the executor re-runs nothing; that `dvc plots show`
+`dvc exp run` re-runs only what a changed param reaches (a road setting, run; the
+window and a BA setting, checked by `dvc status` and a dry run) and that switching the executor re-runs nothing; that `dvc plots show`
 renders the declared plots; that bad params fail
 at the door; that SIGTERM (or SIGKILL) leaves no temporary output behind; that
 degenerate runs (one frame, nothing registered, no ground truth) report instead
@@ -205,12 +205,28 @@ def test_cached_outputs_are_deterministic_and_forcing_a_stage_stops_there(worksp
     assert "up to date" in dvc("status", cwd=workspace).stdout
 
 
-def test_a_bundle_adjustment_param_reruns_only_what_reads_it(workspace):
-    proc = dvc("exp", "run", "-S", "refine.BA.max_iterations=50", cwd=workspace)
+def test_a_road_param_reruns_only_what_reads_it(workspace):
+    """A real `dvc exp run`: the road stages, the evaluations that read them and the report."""
+    proc = dvc("exp", "run", "-S", "road.drift.smoothness=100", cwd=workspace)
     variants = ("baseline", "temporal", "semantic", "moving")
-    expected = {f"{s}@{v}" for s in ("refine_bundle", "road", "evaluate") for v in variants} | {"report"}
+    expected = {f"{s}@{v}" for s in ("road", "evaluate") for v in variants} | {"report"}
     assert ran_stages(proc.stdout + proc.stderr) == expected
     restore(workspace)
+    assert "up to date" in dvc("status", cwd=workspace).stdout
+
+
+def test_a_bundle_adjustment_param_reaches_only_what_reads_it(workspace):
+    """`refine.BA.max_iterations` is declared by the BA stages only: they and what follows them."""
+    sh([sys.executable, "-m", "drivesfm.config", "refine.BA.max_iterations=50"], workspace)
+    try:
+        variants = ("baseline", "temporal", "semantic", "moving")
+        changed = set(json.loads(dvc("status", "--json", cwd=workspace).stdout))
+        assert changed == {f"refine_bundle@{v}" for v in variants}, changed
+        proc = dvc("repro", "--dry", "--force-downstream", cwd=workspace)
+        expected = {f"{s}@{v}" for s in ("refine_bundle", "road", "evaluate") for v in variants} | {"report"}
+        assert ran_stages(proc.stdout + proc.stderr) == expected
+    finally:
+        restore(workspace)
     assert "up to date" in dvc("status", cwd=workspace).stdout
 
 
@@ -333,7 +349,7 @@ def test_a_one_frame_sequence_runs_to_a_report(workspace, tmp_path):
 def test_changing_the_window_reruns_only_the_windowed_variants(workspace):
     """`dvc exp run -S temporal.k=3` re-runs the windowed variants' stages and the report.
 
-    Checked without running the work (the BA test above runs a real `dvc exp run`): the
+    Checked without running the work (the road test above runs a real `dvc exp run`): the
     stages whose declared params change (`dvc status`) are the windowed pair and match
     stages and the report, and everything downstream of them (`dvc repro --dry --force-downstream`) is
     the windowed variants' chain and the report, so the exhaustive baseline is untouched."""
