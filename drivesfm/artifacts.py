@@ -16,6 +16,9 @@ Paths are relative to the repository root (where DVC runs the stages) and match
   similarity, attributes ``num_putative``, ``config`` (COLMAP's two-view
   configuration) and ``tri_angle`` (median triangulation angle of the inliers,
   degrees); pairs that failed verification have zero matches;
+- ``matches/<variant>/revisits.json`` (variants with ``pairs.revisits.enabled``): the
+  revisit search's settings, counts, and every candidate, ``accepted`` or ``rejected``
+  with its reason (:func:`drivesfm.revisits.find_revisits`; :func:`write_revisits`);
 - ``models/*/<variant>/sparse/``: a COLMAP binary model, absent when mapping failed;
 - ``road/<variant>/``: ``frames.csv`` (one row per frame, :data:`ROAD_COLUMNS`: its
   camera height above the local road plane, or why it has none), and with a scale
@@ -48,6 +51,7 @@ SUMMARY = "summary.json"
 FEATURES = "features.h5"
 PAIRS = "pairs.txt"
 MATCHES = "matches.h5"
+REVISITS = "revisits.json"  # matches/<variant>/: the revisit candidates, accepted and rejected
 MODEL = "sparse"
 ROAD_FRAMES = "frames.csv"
 ORTHOPHOTO = "orthophoto.png"
@@ -237,6 +241,19 @@ def read_matches(path: str | Path) -> dict[tuple[str, str], dict]:
                                "config": str(g.attrs["config"]),
                                "tri_angle": float(g.attrs.get("tri_angle", np.nan))}
     return out
+
+
+def write_revisits(path: str | Path, record: dict) -> None:
+    """The revisit search's record (:func:`drivesfm.revisits.find_revisits`). Not atomic: use
+    inside an atomic dir."""
+    write_json(path, record)
+
+
+def read_revisits(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: revisit record not found")
+    return read_json(path)
 
 
 # --------------------------------------------------------------------------- models

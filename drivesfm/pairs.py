@@ -16,6 +16,7 @@ from typing import Callable
 
 import numpy as np
 
+from . import revisits
 from .config import ConfigError, choice, integer, merge, number, optional
 
 default_conf = {
@@ -25,12 +26,15 @@ default_conf = {
     # a frame is weak when its forward window's verified matches sum to less than this
     # fraction of the sequence's median
     "weak_fraction": 0.25,
+    # verified revisits beyond the window (drivesfm.revisits; enabled: false = none)
+    "revisits": revisits.default_conf,
 }
 rules = {
     "method": choice("exhaustive", "window"),
     "k": optional(integer(min=1)),
     "max_k": optional(integer(min=1)),
     "weak_fraction": number(min=0, max=1),
+    "revisits": revisits.rules,
 }
 
 
@@ -52,6 +56,16 @@ def load_conf(conf=None, where: str = "pairs"):
     c = merge(default_conf, conf, where=where, rules=rules)
     if c.method == "window" and c.k is None:
         raise ConfigError(f"{where}.k is required for method=window (set temporal.k)")
+    revisits.load_conf(c.revisits, where=f"{where}.revisits")
+    if c.revisits.enabled:
+        if c.method != "window":
+            raise ConfigError(f"{where}.revisits: revisits extend a window (method=window); "
+                              f"method={c.method} already pairs every frame")
+        reach = max(int(c.k), int(c.max_k or 0))
+        if c.revisits.min_gap < reach:
+            raise ConfigError(f"{where}.revisits.min_gap: expected at least the window's reach "
+                              f"(k, max_k) = {reach}, got {c.revisits.min_gap}: revisits are pairs "
+                              "beyond the window")
     return c
 
 
