@@ -115,6 +115,7 @@ stages:
       deps:
         - stages/match.py
         - drivesfm/matching.py
+        - drivesfm/revisits.py
         - data/sequence/frames.txt
         - data/sequence/camera.json
         - features/${item.keypoints}

@@ -226,6 +226,26 @@ variants:
       method: window
       k: 5
     keypoints: moving
+  revisits:
+    label: +temporal+semantic+revisits
+    pairs:
+      method: window
+      k: 5
+      max_k: 10
+      weak_fraction: 0.25
+      revisits:
+        enabled: true
+        vocabulary: 64
+        train_descriptors: 50000
+        kmeans_iterations: 20
+        top_n: 3
+        min_gap: 30
+        min_inliers: 40
+        window: 3
+        tolerance: 2
+        min_support: 4
+        seed: 0
+    keypoints: static
 executor:
   backend: local
   workers: null

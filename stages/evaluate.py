@@ -92,6 +92,8 @@ def main(params, args):
         "num_models": mapped["num_models"], "num_pairs": matched["num_pairs"],
         "pairs_method": pairing.get("method"), "window_k": pairing.get("k"),
         "num_widened_frames": matched.get("num_widened_frames", 0),
+        # verified revisit pairs added beyond the window (null: the variant searches none)
+        "num_revisit_pairs": (matched.get("revisits") or {}).get("num_accepted"),
         "time_min": sum(known) / 60.0 if len(known) == len(times) else None,
         "stage_times_s": times,
     }

@@ -4,13 +4,20 @@ Reads the variant's keypoint set (``features/<keypoints>``) and pair list; match
 every listed pair, then (adaptive window, ``variants.<variant>.pairs.max_k``) adds
 pairs for frames whose window is weak (:func:`drivesfm.pairs.widen_window`). Writes
 ``matches/<variant>/matches.h5`` (every pair matched) and ``summary.json`` with the
-final pair count and the reach (window k) each frame got.
+final pair count and the reach (window k) each frame got. A variant with
+``pairs.revisits.enabled`` also searches verified revisits (:mod:`drivesfm.revisits`:
+retrieval, verification by the same matcher, temporal consistency): the accepted pairs
+join ``matches.h5``, every candidate (accepted, or rejected and why) is recorded in
+``revisits.json`` and the counts in the summary's ``revisits``; other variants' outputs
+are as without it.
 Params: ``matching``, ``seed``, ``variants.<variant>.pairs`` (and ``executor``,
 undeclared: where the listed pairs are matched changes no result).
 """
+import time
+
 import numpy as np
 
-from drivesfm import artifacts, executor, matching, pairs
+from drivesfm import artifacts, executor, matching, pairs, revisits
 from drivesfm.config import to_dict
 from drivesfm.io import atomic_path
 from drivesfm.sequence import Sequence
@@ -35,9 +42,21 @@ def main(params, args):
         matcher = executor.worker_state(setup, None)
         reach = pairs.widen_window(sequence.names, results,
                                    lambda a, b: matcher.match(a, feats[a], b, feats[b]), variant.pairs)
+        found, steps = None, None
+        if variant.pairs.revisits.enabled:
+            start = time.perf_counter()
+            def verify(candidates):
+                return list(ex.imap(matching.match_pairs, [(a, feats[a], b, feats[b]) for a, b in candidates],
+                                    setup, desc=f"revisits {name}", unit="pair"))
+            accepted, found = revisits.find_revisits(
+                sequence.names, [feats[n]["descriptors"] for n in sequence.names], verify,
+                variant.pairs.revisits)
+            results.update(accepted)
+            artifacts.write_revisits(tmp / artifacts.REVISITS, found)
+            steps = {"revisits_time_s": time.perf_counter() - start}
         artifacts.write_matches(tmp / artifacts.MATCHES, results, {"features": str(feat_dir)})
         verified = [len(r["matches"]) for r in results.values()]
-        artifacts.write_summary(tmp, {
+        summary = {
             "num_pairs": len(results),
             "num_listed_pairs": len(pair_list),
             "num_verified_pairs": int(np.sum(np.array(verified) > 0)),
@@ -46,7 +65,12 @@ def main(params, args):
             "window_k": dict(zip(sequence.names, reach)) if variant.pairs.method == "window" else None,
             "num_widened_frames": int(np.sum(np.array(reach) > (variant.pairs.k or 0)))
             if variant.pairs.method == "window" else 0,
-        })
+        }
+        if found is not None:
+            summary["revisits"] = {**revisits.counts(found),
+                                   "pairs": [entry["pair"] for entry in found["accepted"]]}
+        artifacts.write_summary(tmp, summary)
+    return steps
 
 
 if __name__ == "__main__":

@@ -24,15 +24,20 @@ def test_params_yaml_is_the_composition_of_conf():
 def test_one_window_key_drives_every_windowed_variant():
     cfg = compose("temporal.k=7")
     windowed = [v for v in cfg["variants"].values() if v["pairs"]["method"] == "window"]
-    assert len(windowed) == 3 and all(v["pairs"]["k"] == 7 for v in windowed)
+    assert len(windowed) == 4 and all(v["pairs"]["k"] == 7 for v in windowed)
     assert cfg["variants"]["baseline"]["pairs"] == {"method": "exhaustive", "k": None}
 
 
-def test_default_ablation_has_the_three_variants_and_moving():
+def test_default_ablation_has_the_three_variants_moving_and_revisits():
     cfg = compose()
-    assert list(cfg["variants"]) == ["baseline", "temporal", "semantic", "moving"]
+    assert list(cfg["variants"]) == ["baseline", "temporal", "semantic", "moving", "revisits"]
     assert cfg["variants"]["semantic"]["keypoints"] == "static"  # the reference: policy all
     assert cfg["variants"]["moving"]["keypoints"] == "moving"
+    # revisits: the semantic variant's window and keypoints, plus verified revisits
+    revisits = cfg["variants"]["revisits"]
+    assert revisits["keypoints"] == "static" and revisits["pairs"]["revisits"]["enabled"] is True
+    assert {k: v for k, v in revisits["pairs"].items() if k != "revisits"} == cfg["variants"]["semantic"]["pairs"]
+    assert all("revisits" not in cfg["variants"][v]["pairs"] for v in ("baseline", "temporal", "semantic", "moving"))
     assert cfg["dataset"]["name"] == "synthetic" and cfg["segment"]["backend"] == "labels"
 
 
@@ -44,7 +49,7 @@ def test_real_datasets_default_to_the_onnx_network(dataset):
 
 
 def test_variant_can_be_removed_from_a_sweep():
-    assert list(compose("~variants.baseline")["variants"]) == ["temporal", "semantic", "moving"]
+    assert list(compose("~variants.baseline")["variants"]) == ["temporal", "semantic", "moving", "revisits"]
 
 
 @pytest.mark.parametrize("module,group", [(features, "features"), (matching, "matching"),

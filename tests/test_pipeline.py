@@ -136,12 +136,13 @@ def restore(ws: Path) -> None:
 
 def test_repro_writes_report_and_finite_metrics(workspace):
     log = (workspace / "repro.log").read_text()
-    variants = ["baseline", "temporal", "semantic", "moving"]
+    variants = ["baseline", "temporal", "semantic", "moving", "revisits"]
     expected = {"download", "segment", "extract", "mask_keypoints", "moving_keypoints", "report"} | {
         f"{s}@{v}" for s in ("pair", "match", "map", "road", "evaluate") for v in variants}
     assert expected <= ran_stages(log)
     report = (workspace / "reports" / "report.md").read_text()
-    for label in ("Baseline", "+temporal", "+temporal+semantic", "+temporal+semantic (moving)"):
+    for label in ("Baseline", "+temporal", "+temporal+semantic", "+temporal+semantic (moving)",
+                  "+temporal+semantic+revisits"):
         assert f"| {label} |" in report
     # which masks and policy made each variant's keypoints
     assert "| +temporal+semantic | static | all: every dynamic-class keypoint dropped |" in report
@@ -176,7 +177,13 @@ def test_repro_writes_report_and_finite_metrics(workspace):
              for v in variants}
     n = TINY["num_frames"]
     assert pairs["baseline"] == n * (n - 1) // 2
-    assert pairs["temporal"] == pairs["semantic"] == pairs["moving"] < pairs["baseline"]
+    assert pairs["temporal"] == pairs["semantic"] == pairs["moving"] == pairs["revisits"] < pairs["baseline"]
+    # 14 frames hold no pair beyond the revisits' min_gap (30): searched, none found, recorded
+    found = json.loads((workspace / "matches" / "revisits" / "summary.json").read_text())["revisits"]
+    assert found["num_candidates"] == found["num_accepted"] == 0 and found["pairs"] == []
+    assert (workspace / "matches" / "revisits" / "revisits.json").is_file()
+    assert json.loads((workspace / "metrics" / "revisits.json").read_text())["num_revisit_pairs"] == 0
+    assert json.loads((workspace / "metrics" / "semantic.json").read_text())["num_revisit_pairs"] is None
 
 
 def test_cached_outputs_are_deterministic_and_forcing_a_stage_stops_there(workspace):
@@ -207,7 +214,7 @@ def test_cached_outputs_are_deterministic_and_forcing_a_stage_stops_there(worksp
 
 def test_a_bundle_adjustment_param_reruns_only_what_reads_it(workspace):
     proc = dvc("exp", "run", "-S", "refine.BA.max_iterations=50", cwd=workspace)
-    variants = ("baseline", "temporal", "semantic", "moving")
+    variants = ("baseline", "temporal", "semantic", "moving", "revisits")
     expected = {f"{s}@{v}" for s in ("refine_bundle", "road", "evaluate") for v in variants} | {"report"}
     assert ran_stages(proc.stdout + proc.stderr) == expected
     restore(workspace)
@@ -342,7 +349,7 @@ def test_changing_the_window_reruns_only_the_windowed_variants(workspace):
         params = yaml.safe_load((workspace / "params.yaml").read_text())
         assert params["variants"]["temporal"]["pairs"]["k"] == 3
         assert params["variants"]["baseline"]["pairs"]["k"] is None
-        variants = ("temporal", "semantic", "moving")
+        variants = ("temporal", "semantic", "moving", "revisits")
         changed = set(json.loads(dvc("status", "--json", cwd=workspace).stdout))
         # the report reads every variant's pairing (its table names the K)
         assert changed == {f"{s}@{v}" for s in ("pair", "match") for v in variants} | {"report"}, changed
@@ -469,7 +476,8 @@ def test_synthetic_default_through_the_pipeline(tmp_path):
     from tests.test_road import LINE_Y, marking_cells, straightness
 
     ws = make_workspace(tmp_path / "ws", {})
-    sh([sys.executable, "-m", "dvc", "exp", "run", "-S", "~variants.baseline", "-S", "~variants.temporal"], ws)
+    sh([sys.executable, "-m", "dvc", "exp", "run", "-S", "~variants.baseline", "-S", "~variants.temporal",
+        "-S", "~variants.revisits"], ws)
     m = json.loads((ws / "metrics" / "semantic.json").read_text())
     assert abs(m["road_scale_error_pct"]) <= 2.0
     assert m["ate_se3_road_scale_rmse_m"] <= 1.3 * m["ate_sim3_rmse_m"]
