@@ -244,6 +244,7 @@ variants:
         window: 3
         tolerance: 2
         min_support: 4
+        midway: true
         seed: 0
     keypoints: static
 executor:

@@ -34,10 +34,17 @@ features and the matcher):
    well; taking each neighbour's best revisit, rather than any verified one near the
    expected frame, keeps the tolerance from collecting chance support.
 
+5. **A return, not a view along the route** (``midway``): a forward-looking camera on a
+   straight road sees, far ahead, what it will pass tens of frames later, so frames more
+   than ``min_gap`` apart can match, consistently, without the route ever coming back
+   (KITTI 07: 25 m apart). A route that returns has been elsewhere in between, so a
+   consistent pair (i, j) is rejected when the frame halfway, (i + j) // 2, verifies
+   (``min_inliers``) with i or with j. Two verifications per consistent pair.
+
 Accepted pairs join the variant's pair list with their verified matches. Each candidate
 is recorded (:func:`find_revisits`): accepted with its inliers and support, rejected with
 the reason (``verification``: fewer than ``min_inliers``; ``consistency``: verified, too
-little support). What this cannot tell apart: a look-alike that stays in view as long
+little support; ``midway``: consistent, but the halfway frame sees the place too). What this cannot tell apart: a look-alike that stays in view as long
 as a revisit (a whole street of identical facades), which geometry and time both accept.
 """
 from __future__ import annotations
@@ -60,6 +67,7 @@ default_conf = {
     "window": 3,                # consistency: the neighbours i - window .. i + window of a candidate
     "tolerance": 2,             # frames: how far from j + d (or j - d) a neighbour's revisit may be
     "min_support": 4,           # neighbours that must revisit consistently for a candidate to be accepted
+    "midway": True,             # reject a pair whose halfway frame verifies with either end (not a return)
     "seed": 0,                  # the vocabulary's descriptor sample and k-means initialisation
 }
 rules = {
@@ -73,6 +81,7 @@ rules = {
     "window": integer(min=1),
     "tolerance": integer(min=0),
     "min_support": integer(min=1),
+    "midway": boolean(),
     "seed": integer(min=0),
 }
 
@@ -226,37 +235,54 @@ def find_revisits(names: list[str], descriptors: list[np.ndarray],
     inliers = {key: int(len(r["matches"])) for key, r in zip(keys, results)}
     verified = {key for key in keys if inliers[key] >= c.min_inliers}
     partner = best_partners(inliers, verified)
-    accepted, rejected, out = [], [], {}
+    accepted, rejected, consistent = [], [], []
     for key, result in zip(keys, results):
         i, j = key
         entry = {"pair": [names[i], names[j]], "frames": [i, j],
                  "similarity": round(candidates[key]["similarity"], 6), "rank": candidates[key]["rank"],
-                 "num_inliers": inliers[key], "support": None, "direction": None}
+                 "num_inliers": inliers[key], "support": None, "direction": None, "midway_inliers": None}
         if key not in verified:
             rejected.append({**entry, "reason": "verification"})
             continue
         support, direction = consistency_support(key, partner, int(c.window), int(c.tolerance))
         entry.update(support=support, direction="same" if direction > 0 else "opposite")
         if support >= c.min_support:
-            accepted.append(entry)
-            out[(names[i], names[j])] = result
+            consistent.append((key, entry, result))
         else:
             rejected.append({**entry, "reason": "consistency"})
+    if c.midway and consistent:
+        # the frame halfway between: a return has gone elsewhere in between, a stretched view has not
+        probes = [(names[i], names[(i + j) // 2]) for (i, j), _, _ in consistent] + \
+                 [(names[(i + j) // 2], names[j]) for (i, j), _, _ in consistent]
+        seen = [int(len(r["matches"])) for r in verify(probes)]
+        half = len(consistent)
+        for k, (_, entry, _) in enumerate(consistent):
+            entry["midway_inliers"] = [seen[k], seen[half + k]]
+    out = {}
+    for key, entry, result in consistent:
+        if entry["midway_inliers"] is not None and max(entry["midway_inliers"]) >= c.min_inliers:
+            rejected.append({**entry, "reason": "midway"})
+        else:
+            accepted.append(entry)
+            out[tuple(entry["pair"])] = result
+    rejected.sort(key=lambda e: e["frames"])
     record.update({
         "num_candidates": len(keys), "num_verified": len(verified), "num_accepted": len(accepted),
-        "num_rejected_verification": sum(r["reason"] == "verification" for r in rejected),
-        "num_rejected_consistency": sum(r["reason"] == "consistency" for r in rejected),
+        **{f"num_rejected_{reason}": sum(r["reason"] == reason for r in rejected) for reason in REASONS},
         "accepted": accepted, "rejected": rejected,
     })
     return out, record
 
 
+#: Why a candidate is rejected: too few inliers; too little consistent support; the frame
+#: halfway between the two sees the same place too (not a return: a view along the route).
+REASONS = ("verification", "consistency", "midway")
+#: Counts of the record (also in the matches summary).
+COUNT_KEYS = ("num_candidates", "num_verified", "num_accepted", *(f"num_rejected_{r}" for r in REASONS))
 #: Keys of the record :func:`find_revisits` returns (``matches/<variant>/revisits.json``).
-RECORD_KEYS = ("settings", "num_frames", "num_candidates", "num_verified", "num_accepted",
-               "num_rejected_verification", "num_rejected_consistency", "accepted", "rejected")
+RECORD_KEYS = ("settings", "num_frames", *COUNT_KEYS, "accepted", "rejected")
 
 
 def counts(record: dict) -> dict:
     """The record's counts (for the matches summary and the metrics)."""
-    return {k: record[k] for k in ("num_candidates", "num_verified", "num_accepted",
-                                    "num_rejected_verification", "num_rejected_consistency")}
+    return {k: record[k] for k in COUNT_KEYS}

@@ -11,6 +11,9 @@ matcher: a camera passes four facades of 8 frames each, looking at them side-on 
 - frames 24-31: facade A again (the route comes back along the same street), from a
   different distance, height, heading and half a step offset along the street.
 
+A slow pass along one facade stands for the view along a straight road, where far frames
+match without a return.
+
 The true revisits (A's first pass with its second) must be accepted, the look-alike's
 verified pairs rejected for consistency, B's candidates rejected for verification.
 """
@@ -143,9 +146,13 @@ def test_the_other_place_of_the_same_kind_fails_verification(found):
     assert other and {e["reason"] for e in other} == {"verification"}
     assert all(e["num_inliers"] < CONF["min_inliers"] and e["support"] is None for e in other)
     counts = revisits.counts(record)
-    assert counts["num_candidates"] == counts["num_accepted"] + counts["num_rejected_verification"] \
-        + counts["num_rejected_consistency"] == len(record["accepted"]) + len(record["rejected"])
-    assert counts["num_verified"] == counts["num_accepted"] + counts["num_rejected_consistency"]
+    assert counts["num_candidates"] == counts["num_accepted"] + sum(
+        counts[f"num_rejected_{r}"] for r in revisits.REASONS) == len(record["accepted"]) + len(record["rejected"])
+    assert counts["num_verified"] == counts["num_accepted"] + counts["num_rejected_consistency"] \
+        + counts["num_rejected_midway"]
+    # the accepted pairs went elsewhere in between: their halfway frame sees neither end
+    assert counts["num_rejected_midway"] == 0
+    assert all(max(e["midway_inliers"]) < CONF["min_inliers"] for e in record["accepted"])
     # candidates are the top_n per frame beyond the gap, each pair once
     frames = [tuple(e["frames"]) for e in record["accepted"] + record["rejected"]]
     assert len(set(frames)) == len(frames) and all(j - i > CONF["min_gap"] for i, j in frames)
@@ -161,6 +168,26 @@ def test_a_return_in_the_opposite_direction_is_accepted_as_such(street, verify):
     assert len(record["accepted"]) >= 10
     assert {e["direction"] for e in record["accepted"]} == {"opposite"}
     assert all(e["frames"][0] in FIRST and e["frames"][1] in SECOND for e in record["accepted"])
+
+
+def test_a_view_along_the_route_is_not_a_return(street):
+    """A slow pass along one facade (a forward camera on a straight sees far ahead what it passes
+    later): frames beyond the gap match, consecutively, but the route never came back; the
+    halfway frame sees the place too and the pairs are rejected as `midway`."""
+    a = texture(1)
+    names = [f"{i:06d}.png" for i in range(14)]
+    sift = SiftExtractor({"num_threads": 1})
+    feats = {n: sift(im) for n, im in zip(names, pass_by(a, [220 + 25 * i for i in range(14)]))}
+    desc = [feats[n]["descriptors"] for n in names]
+    conf = {**CONF, "top_n": 2, "min_gap": 5, "window": 2, "min_support": 2}
+    verify = matcher_verify(feats)
+    _, record = revisits.find_revisits(names, desc, verify, conf)
+    assert record["num_verified"] > 0 and record["num_accepted"] == 0
+    midway = [e for e in record["rejected"] if e["reason"] == "midway"]
+    assert midway and all(max(e["midway_inliers"]) >= conf["min_inliers"] for e in midway)
+    # without the check the same pairs pass as revisits: it is the check that rejects them
+    _, unchecked = revisits.find_revisits(names, desc, verify, {**conf, "midway": False})
+    assert {tuple(e["frames"]) for e in unchecked["accepted"]} == {tuple(e["frames"]) for e in midway}
 
 
 def test_same_seed_same_pairs(street, verify, found):

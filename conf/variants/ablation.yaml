@@ -39,5 +39,6 @@ revisits:
       window: 3
       tolerance: 2
       min_support: 4
+      midway: true
       seed: 0
   keypoints: static
