@@ -33,7 +33,6 @@ features and the matcher):
    absorbs a different speed on the two passes and neighbouring frames that match equally
    well; taking each neighbour's best revisit, rather than any verified one near the
    expected frame, keeps the tolerance from collecting chance support.
-
 5. **A return, not a view along the route** (``midway``): a forward-looking camera on a
    straight road sees, far ahead, what it will pass tens of frames later, so frames more
    than ``min_gap`` apart can match, consistently, without the route ever coming back
@@ -44,8 +43,9 @@ features and the matcher):
 Accepted pairs join the variant's pair list with their verified matches. Each candidate
 is recorded (:func:`find_revisits`): accepted with its inliers and support, rejected with
 the reason (``verification``: fewer than ``min_inliers``; ``consistency``: verified, too
-little support; ``midway``: consistent, but the halfway frame sees the place too). What this cannot tell apart: a look-alike that stays in view as long
-as a revisit (a whole street of identical facades), which geometry and time both accept.
+little support; ``midway``: consistent, but the halfway frame sees the place too). What
+this cannot tell apart: a look-alike that stays in view as long as a revisit (a whole
+street of identical facades), which geometry and time both accept.
 """
 from __future__ import annotations
 
@@ -219,7 +219,8 @@ def find_revisits(names: list[str], descriptors: list[np.ndarray],
     (:meth:`drivesfm.matching.PairMatcher.match`). Returns the accepted pairs' matcher
     results ``{(name0, name1): result}`` and the record (:data:`RECORD_KEYS`): settings,
     counts, ``accepted`` and ``rejected`` (each candidate with its frames, similarity, rank,
-    inliers, support and direction; a rejected one with its ``reason``).
+    inliers, support, direction and halfway frame's inliers; a rejected one with its
+    ``reason``, :data:`REASONS`).
     """
     c = load_conf(conf)
     n = len(names)
