@@ -43,6 +43,16 @@ def test_real_datasets_default_to_the_onnx_network(dataset):
     assert compose(f"dataset={dataset}", "segment=labels")["segment"]["backend"] == "labels"
 
 
+def test_revisits_variant_is_the_ablation_plus_one():
+    """`variants=revisits`: the four variants unchanged, and the semantic one with verified revisits."""
+    base, cfg = compose()["variants"], compose("variants=revisits")["variants"]
+    assert list(cfg) == [*base, "revisits"] and all(cfg[v] == base[v] for v in base)
+    revisits = cfg["revisits"]
+    assert revisits["keypoints"] == "static" and revisits["pairs"]["revisits"]["enabled"] is True
+    assert {k: v for k, v in revisits["pairs"].items() if k != "revisits"} == base["semantic"]["pairs"]
+    assert all("revisits" not in base[v]["pairs"] for v in base)
+
+
 def test_variant_can_be_removed_from_a_sweep():
     assert list(compose("~variants.baseline")["variants"]) == ["temporal", "semantic", "moving"]
 
