@@ -228,7 +228,9 @@ def test_consistency_rule_on_known_verified_pairs():
 # ---------------------------------------------------------------------------- config
 
 def params_with(*overrides: str):
-    return validate_params(OmegaConf.create(compose_yaml(list(overrides), config_dir=REPO / "conf")))
+    """The params of ``variants=revisits`` (the ablation plus the revisits variant) with ``overrides``."""
+    return validate_params(OmegaConf.create(compose_yaml(["variants=revisits", *overrides],
+                                                         config_dir=REPO / "conf")))
 
 
 def test_the_revisits_variant_is_validated_with_clear_errors():
