@@ -331,7 +331,8 @@ def test_default_conf_keys():
     assert set(default_conf) == {
         "path", "sha256", "input_name", "input_size", "size_multiple", "color", "scale", "mean",
         "std", "output", "output_name", "label_set", "num_classes", "fuse_argmax", "num_threads",
-        "providers", "graph_optimization", "fake_quant", "quantize", "calibration_frames", "input_scale", "calibration_scale"}
+        "providers", "graph_optimization", "fake_quant", "quantize", "calibration_frames", "input_scale", "calibration_scale",
+        "sink_upsampling", "conv_transpose_as_conv", "allow_spinning"}
     assert default_conf["num_threads"] == 2 and default_conf["providers"] == "cpu"
     assert default_conf["fake_quant"] == "keep" and default_conf["quantize"] is None
 
@@ -432,12 +433,83 @@ def test_onnxruntime_quantisation_keeps_clear_labels(tmp_path, mode):
 def test_speed_options_are_validated(tmp_path):
     path = logits_model(tmp_path / "l.onnx", channels=19)
     for key, value in [("graph_optimization", "max"), ("fake_quant", "drop"), ("quantize", "int4"),
-                       ("calibration_frames", 0), ("num_threads", -1)]:
+                       ("calibration_frames", 0), ("num_threads", -1), ("sink_upsampling", "yes"),
+                       ("conv_transpose_as_conv", 1), ("allow_spinning", "no")]:
         with pytest.raises(ConfigError, match=key):
             OnnxSegmenter(conf(path, **{key: value}))
     for level in ("all", "extended", "basic", "disable"):
         values = np.array([[0, 11, 13, 18, 1, 2, 3, 4]], np.uint8).repeat(4, axis=0)
         np.testing.assert_array_equal(OnnxSegmenter(conf(path, graph_optimization=level))(values), values)
+
+
+def upsampling_model(path, mode=b"asymmetric", nearest=b"floor", scale=2.0, transpose=True):
+    """Conv 3x3 -> nearest Resize x2 -> 1x1 Conv -> BatchNorm -> Relu -> Add(const) -> 19 logits;
+    with a 1x1 ConvTranspose before the Resize (a decoder of the P-ENet kind) if ``transpose``."""
+    rng = np.random.default_rng(0)
+    convt = [helper.make_node("ConvTranspose", ["a", "wt"], ["t"], kernel_shape=[1, 1])] if transpose \
+        else [helper.make_node("Identity", ["a"], ["t"])]
+    nodes = [helper.make_node("Conv", ["image", "w0"], ["a"], kernel_shape=[3, 3], pads=[1, 1, 1, 1]),
+             *convt,
+             helper.make_node("Resize", ["t", "", "scales"], ["u"], mode="nearest",
+                              coordinate_transformation_mode=mode, nearest_mode=nearest),
+             helper.make_node("Conv", ["u", "w1", "b1"], ["c"], kernel_shape=[1, 1]),
+             helper.make_node("BatchNormalization", ["c", "g", "beta", "mu", "var"], ["n"]),
+             helper.make_node("Relu", ["n"], ["r"]),
+             helper.make_node("Add", ["r", "k"], ["logits"])]
+    inits = [_init("w0", rng.normal(size=(8, 3, 3, 3))), *([_init("wt", rng.normal(size=(8, 6, 1, 1)))] * transpose),
+             _init("scales", [1, 1, scale, scale]), _init("w1", rng.normal(size=(19, 6 if transpose else 8, 1, 1))),
+             _init("b1", rng.normal(size=19)), _init("g", rng.uniform(0.5, 2, 19)), _init("beta", rng.normal(size=19)),
+             _init("mu", rng.normal(size=19)), _init("var", rng.uniform(0.5, 2, 19)),
+             _init("k", rng.normal(size=(1, 19, 1, 1)))]
+    return _save(path, nodes, [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, "H", "W"])],
+                 [helper.make_tensor_value_info("logits", TensorProto.FLOAT, [1, 19, "H2", "W2"])], inits)
+
+
+@pytest.mark.parametrize("mode,nearest", [(b"asymmetric", b"floor"), (b"half_pixel", b"round_prefer_floor")])
+def test_sink_upsampling_gives_the_same_labels(tmp_path, mode, nearest):
+    from drivesfm.segmentation import graph
+
+    path = upsampling_model(tmp_path / "u.onnx", mode, nearest)
+    model, moved, removed = graph.sink_upsampling(onnx.load(str(path)))
+    assert (moved, removed) == (4, 1)  # past the Conv, BatchNorm, Relu and Add, then dropped at the output
+    assert "Resize" not in [n.op_type for n in model.graph.node]
+    rng = np.random.default_rng(1)
+    img = rng.integers(0, 256, (13, 21, 3), dtype=np.uint8)  # odd sizes: the label resize does the rest
+    base = OnnxSegmenter(conf(path))
+    fast = OnnxSegmenter(conf(path, sink_upsampling=True))
+    assert fast.describe()["output_upsampling_removed"] == 1
+    x = base.preprocess(img)
+    assert base.predict(x).shape == (26, 42) and fast.predict(x).shape == (13, 21)
+    # quantised: the moved layers' ranges are those of the coarse tensors (here without the
+    # float ConvTranspose, before which onnxruntime's int8 kernels can round otherwise)
+    plain = upsampling_model(tmp_path / "p.onnx", mode, nearest, transpose=False)
+    small = OnnxSegmenter(conf(plain, sink_upsampling=True, quantize="static"), calibration=[img])
+    full = OnnxSegmenter(conf(plain, quantize="static"), calibration=[img])
+    for image in (img, rng.integers(0, 256, (10, 24, 3), dtype=np.uint8)):
+        np.testing.assert_array_equal(fast(image), base(image))
+        np.testing.assert_array_equal(small(image), full(image))
+    # a fractional factor or a bilinear upsampling is left alone
+    for bad in (upsampling_model(tmp_path / "f.onnx", scale=1.5),):
+        assert graph.sink_upsampling(onnx.load(str(bad)))[1:] == (0, 0)
+    m = onnx.load(str(path))
+    next(n for n in m.graph.node if n.op_type == "Resize").attribute[-1].CopyFrom(
+        helper.make_attribute("mode", "linear"))
+    assert graph.sink_upsampling(m)[1:] == (0, 0)
+
+
+def test_conv_transpose_as_conv_is_the_same_layer(tmp_path):
+    from drivesfm.segmentation import graph
+
+    path = upsampling_model(tmp_path / "u.onnx")
+    model, count = graph.conv_transpose_as_conv(onnx.load(str(path)))
+    assert count == 1 and "ConvTranspose" not in [n.op_type for n in model.graph.node]
+    x = np.random.default_rng(2).normal(size=(1, 3, 6, 10)).astype(np.float32)
+    run = lambda m: ort.InferenceSession(m.SerializeToString(), providers=["CPUExecutionProvider"]).run(
+        None, {"image": x})[0]
+    np.testing.assert_allclose(run(model), run(onnx.load(str(path))), rtol=1e-5, atol=1e-5)
+    img = np.random.default_rng(3).integers(0, 256, (12, 20, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(OnnxSegmenter(conf(path, conv_transpose_as_conv=True))(img),
+                                  OnnxSegmenter(conf(path))(img))
 
 
 # ----------------------------------------------------------------------------- real model

@@ -28,9 +28,12 @@ onnx:
   num_classes: 20          # trainIds 0..18 + channel 19 (void)
   fuse_argmax: true
   num_threads: 2
+  allow_spinning: false    # idle onnxruntime threads do not busy-wait (no effect on the masks)
   providers: cpu
   graph_optimization: all
   fake_quant: keep
+  sink_upsampling: false   # its 20 upsamplings are bilinear: nothing to move
+  conv_transpose_as_conv: false
   quantize: null
   calibration_frames: 8
   calibration_scale: 0.5

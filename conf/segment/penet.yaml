@@ -29,9 +29,12 @@ onnx:
   num_classes: 19
   fuse_argmax: true
   num_threads: 2
+  allow_spinning: false    # idle onnxruntime threads do not busy-wait (no effect on the masks)
   providers: cpu
   graph_optimization: all
   fake_quant: strip        # keep | strip: drop the QAT rounding chains, keep their clipping
+  sink_upsampling: true    # the last x2 nearest upsampling left to the label resize (same labels)
+  conv_transpose_as_conv: false  # true: the decoder's 1x1 ConvTranspose quantised too
   quantize: static         # null | dynamic | static: onnxruntime 8-bit, calibrated on 8 frames
   calibration_frames: 8    # of the sequence (spread over it)
   calibration_scale: 0.5   # calibrated at half the input size (4x cheaper, same masks)

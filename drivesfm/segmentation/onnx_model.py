@@ -50,10 +50,17 @@ default_conf: dict[str, Any] = {
     "fuse_argmax": True,     # logits: append an ArgMax node to the graph (much faster than numpy)
     "graph_optimization": "all",  # onnxruntime graph optimisation: all | extended | basic | disable
     "fake_quant": "keep",    # keep | strip: replace QAT fake-quantisation chains by a Clip (graph.py)
+    # move nearest-neighbour upsamplings past the per-pixel layers after them; one that reaches
+    # the output is left to the label resize (exact: same labels; graph.sink_upsampling)
+    "sink_upsampling": False,
+    "conv_transpose_as_conv": False,  # 1x1 ConvTranspose -> Conv, so that quantize: static quantises it
     "quantize": None,        # None | dynamic | static: onnxruntime 8-bit quantisation at load time
     "calibration_frames": 8,  # static quantisation: frames (spread over the sequence) that calibrate it
     "calibration_scale": 0.5,  # ... downscaled by this first (dynamic inputs; calibration cost ~ pixels)
     "num_threads": 2,        # onnxruntime intra-op threads (0 = all cores)
+    # idle intra-op threads busy-wait for work (onnxruntime's default): a little lower latency on
+    # an idle machine, CPU burnt and slower frames on a shared one (session.intra_op.allow_spinning)
+    "allow_spinning": False,
     "providers": "cpu",      # cpu | cuda (cuda falls back to cpu with a warning when unavailable)
 }
 
@@ -105,6 +112,12 @@ class OnnxSegmenter:
         self.stripped = 0
         if c.fake_quant == "strip":
             model, self.stripped = graph.strip_fake_quant(model)
+        self.rewrites = {}
+        if c.sink_upsampling:
+            model, moved, removed = graph.sink_upsampling(model)
+            self.rewrites.update(upsampling_moved_past=moved, output_upsampling_removed=removed)
+        if c.conv_transpose_as_conv:
+            model, self.rewrites["conv_transpose_as_conv"] = graph.conv_transpose_as_conv(model)
         if c.quantize is not None:
             model = self._quantize(model, calibration)
         self._fused = False
@@ -138,6 +151,9 @@ class OnnxSegmenter:
                               f"got {c.quantize!r}")
         if not isinstance(c.calibration_scale, (int, float)) or not 0 < float(c.calibration_scale) <= 1:
             raise ConfigError(f"segment.onnx.calibration_scale must be in (0, 1], got {c.calibration_scale!r}")
+        for key in ("sink_upsampling", "conv_transpose_as_conv", "allow_spinning"):
+            if not isinstance(c[key], bool):
+                raise ConfigError(f"segment.onnx.{key} must be true or false, got {c[key]!r}")
         if not isinstance(c.calibration_frames, int) or c.calibration_frames < 1:
             raise ConfigError(f"segment.onnx.calibration_frames must be an integer >= 1, "
                               f"got {c.calibration_frames!r}")
@@ -372,6 +388,7 @@ class OnnxSegmenter:
         opts.intra_op_num_threads = int(c.num_threads)
         opts.inter_op_num_threads = 1
         opts.log_severity_level = 3
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if c.allow_spinning else "0")
         available = ort.get_available_providers()
         providers = ["CPUExecutionProvider"]
         if str(c.providers).lower() == "cuda":
@@ -493,7 +510,7 @@ class OnnxSegmenter:
         """Resolved configuration and what was found in the model (for stage logs/artifacts)."""
         return {**to_dict(self.conf), "input_name": self.input_name, "output_name": self.output_name,
                 "model_input_hw": list(self.model_input_hw), "active_providers": self.providers,
-                "fake_quant_chains_stripped": self.stripped}
+                "fake_quant_chains_stripped": self.stripped, **self.rewrites}
 
 
 def resize_nearest(labels: np.ndarray, height: int, width: int) -> np.ndarray:
