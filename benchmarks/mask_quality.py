@@ -62,6 +62,10 @@ S75, S50 = {"onnx.input_scale": 0.75}, {"onnx.input_scale": 0.5}
 INT8 = {"onnx.fake_quant": "strip", "onnx.quantize": "static"}  # the penet preset's
 FLOAT = {"onnx.fake_quant": "keep", "onnx.quantize": None}
 T1 = {"temporal.window": 1, "temporal.min_support": 2}
+# the preset before the exact speed options (same masks, slower): every upsampling in the graph,
+# onnxruntime's spinning threads
+BEFORE = {"onnx.sink_upsampling": False, "onnx.allow_spinning": True}
+CT = {"onnx.conv_transpose_as_conv": True}
 SETTINGS: dict[str, tuple[str, dict, str]] = {
     "espnet": ("espnetv2", {}, "color"),
     "espnet_t0.7": ("espnetv2", {"threshold": 0.7}, "color"),
@@ -82,13 +86,18 @@ SETTINGS: dict[str, tuple[str, dict, str]] = {
                                         "temporal.mode": "pixel"}, "color"),
     "penet_s0.75_strip": (_P, {**FLOAT, **S75, "onnx.fake_quant": "strip"}, "color"),
     "penet_s0.75_dyn8": (_P, {**FLOAT, **S75, "onnx.quantize": "dynamic"}, "color"),
-    "penet_int8": (_P, {"onnx.input_scale": 1.0, **INT8}, "color"),
+    "penet_int8_before": (_P, {"onnx.input_scale": 1.0, **INT8, **BEFORE}, "color"),  # the preset until now
+    "penet_int8": (_P, {"onnx.input_scale": 1.0, **INT8}, "color"),  # the preset
+    "penet_int8_ct": (_P, {"onnx.input_scale": 1.0, **INT8, **CT}, "color"),
+    "penet_int8_1thread": (_P, {"onnx.input_scale": 1.0, **INT8, "onnx.num_threads": 1}, "color"),
     "penet_int8_c1.0": (_P, {"onnx.input_scale": 1.0, **INT8, "onnx.calibration_scale": 1.0}, "color"),
     "penet_int8_t0.4": (_P, {"onnx.input_scale": 1.0, **INT8, "threshold": 0.4}, "color"),
     "penet_int8_t0.5": (_P, {"onnx.input_scale": 1.0, **INT8, "threshold": 0.5}, "color"),
     "penet_int8_temporal": (_P, {"onnx.input_scale": 1.0, **INT8, **T1}, "color"),
     "penet_s0.75_int8": (_P, {**S75, **INT8}, "color"),
+    "penet_s0.6_int8": (_P, {"onnx.input_scale": 0.6, **INT8}, "color"),  # 736x224 for KITTI
     "penet_s0.5_int8": (_P, {**S50, **INT8}, "color"),
+    "penet_s0.75_int8_ct": (_P, {**S75, **INT8, **CT}, "color"),
     "penet_s0.75_int8_t0.5": (_P, {**S75, **INT8, "threshold": 0.5}, "color"),
     "penet_s0.75_int8_temporal": (_P, {**S75, **INT8, **T1}, "color"),
     "penet_s0.75_int8_gray": (_P, {**S75, **INT8}, "gray"),

@@ -3,7 +3,11 @@
 Usage (from the repository root):
 
     .venv/bin/python benchmarks/segment_speed.py [--config conf/segment/penet.yaml]
-        [--frames 10] [--threads 2] [--no-fuse-argmax]
+        [--frames 10] [--threads 2] [--no-fuse-argmax] [--set onnx.input_scale=0.75 ...]
+
+``--set KEY=VALUE`` overrides a key of the preset (YAML value), e.g. ``onnx.input_scale=0.75``,
+``onnx.sink_upsampling=false``, ``onnx.allow_spinning=true``. Prints wall and process CPU time
+per frame (on a shared machine the CPU time is the steadier figure) and the load average.
 
 Uses the real KITTI frames in ../shared/data/kitti_odometry/sequences/06/image_0 when
 present, else a random 1226x370 image. Target: at most 0.3 s/frame on 2 CPU threads.
@@ -18,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -47,11 +52,16 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=10)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--no-fuse-argmax", action="store_true")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="override preset keys, e.g. onnx.input_scale=0.75")
     args = parser.parse_args()
 
     from omegaconf import OmegaConf
 
     cfg = OmegaConf.load(Path(args.config).resolve())
+    for item in args.set:
+        key, _, value = item.partition("=")
+        OmegaConf.update(cfg, key, yaml.safe_load(value), force_add=False)
     os.chdir(REPO)  # model paths in conf/ are relative to the repository root
     onnx_conf = OmegaConf.to_container(cfg.onnx, resolve=True)
     onnx_conf["num_threads"] = args.threads
@@ -68,13 +78,17 @@ def main() -> None:
           f"threads {args.threads}, fuse_argmax {seg.conf.fuse_argmax}")
     print(f"model {seg.path} input {seg.input_name} {seg.model_input_hw}; "
           f"init {time.perf_counter() - t:.2f} s")
+    print("settings: " + ", ".join(f"{k} {onnx_conf.get(k, seg.conf.get(k))}" for k in (
+        "input_scale", "fake_quant", "quantize", "calibration_scale", "sink_upsampling", "conv_transpose_as_conv",
+        "allow_spinning", "graph_optimization")) + (f"; rewrites {seg.rewrites}" if seg.rewrites else ""))
 
     print(f"frames: {source}, size {frames[0].shape[1]}x{frames[0].shape[0]}, "
           f"1 warm-up + {args.frames} timed")
     seg(frames[0])
-    total, pre, net, post = [], [], [], []
+    total, pre, net, post, cpu = [], [], [], [], []
     dyn = []
     for img in frames[1:]:
+        c0 = time.process_time()
         t0 = time.perf_counter()
         x = seg.preprocess(img)
         t1 = time.perf_counter()
@@ -84,6 +98,7 @@ def main() -> None:
         if ids.shape != img.shape[:2]:
             ids = resize_nearest(ids, *img.shape[:2])
         t3 = time.perf_counter()
+        cpu.append(time.process_time() - c0)
         total.append(t3 - t0)
         pre.append(t1 - t0)
         net.append(t2 - t1)
@@ -92,6 +107,7 @@ def main() -> None:
     mean, median = statistics.mean(total), statistics.median(total)
     print(f"per frame: mean {mean:.3f} s, median {median:.3f} s, min {min(total):.3f} s, "
           f"max {max(total):.3f} s")
+    print(f"  CPU per frame: median {statistics.median(cpu):.3f} s; load average {os.getloadavg()[0]:.2f}")
     print(f"  preprocess {statistics.median(pre) * 1e3:.1f} ms, network {statistics.median(net) * 1e3:.1f} ms, "
           f"labels+resize {statistics.median(post) * 1e3:.1f} ms (medians)")
     print(f"  dynamic pixels per frame: {100 * statistics.mean(dyn):.1f} % on average")
