@@ -112,7 +112,9 @@ def main() -> None:
           f"labels+resize {statistics.median(post) * 1e3:.1f} ms (medians)")
     print(f"  dynamic pixels per frame: {100 * statistics.mean(dyn):.1f} % on average")
     verdict = "OK" if median <= TARGET_S else "OVER"
-    print(f"target <= {TARGET_S} s/frame: {verdict} (median)")
+    cpu_verdict = "OK" if statistics.median(cpu) <= TARGET_S else "OVER"
+    print(f"target <= {TARGET_S} s/frame: {verdict} (median wall), {cpu_verdict} (median CPU time; wall "
+          "times here include waiting for a core on a shared machine)")
 
 
 if __name__ == "__main__":

@@ -263,6 +263,18 @@ def sink_upsampling(model) -> tuple[object, int, int]:
             resize.input[0] = y
             resize.output[0] = z
             moved += 1
+    if removed:  # the removed upsamplings' scales: no longer used
+        used = {i for n in graph.node for i in n.input} | set(outputs) | {i.name for i in graph.input}
+        keep = [n for n in graph.node if n.op_type != "Constant" or any(o in used for o in n.output)]
+        if len(keep) < len(graph.node):
+            copies = [type(n)() for n in keep]
+            for c, n in zip(copies, keep):
+                c.CopyFrom(n)
+            del graph.node[:]
+            graph.node.extend(copies)
+        inits = [t for t in graph.initializer if t.name in used]
+        del graph.initializer[:]
+        graph.initializer.extend(inits)
     if moved or removed:
         _topological_sort(graph)
         del graph.value_info[:]  # intermediate shapes changed: let shape inference redo them
