@@ -52,6 +52,19 @@ def test_bad_values_are_named_with_the_key_typed(override, message):
     assert "\n" not in str(err.value)
 
 
+@pytest.mark.parametrize("override,message", [
+    ("segment.onnx.sink_upsampling=yes", "segment.onnx.sink_upsampling: expected true or false, got 'yes' (str)"),
+    ("segment.onnx.allow_spinning=3", "segment.onnx.allow_spinning: expected true or false, got 3 (int)"),
+    ("segment.onnx.conv_transpose_as_conv=0.5",
+     "segment.onnx.conv_transpose_as_conv: expected true or false, got 0.5 (float)"),
+    ("segment.onnx.input_scale=abc", "segment.onnx.input_scale: expected a number"),
+])
+def test_segmentation_speed_options_are_checked_at_the_door(override, message):
+    with pytest.raises(ConfigError) as err:
+        check("dataset=kitti_odometry", override)
+    assert message in str(err.value)
+
+
 def test_the_window_is_reported_as_typed_not_as_the_variants_copy():
     with pytest.raises(ConfigError, match=r"^temporal\.k:"):
         check("temporal.k=2.7")
