@@ -246,9 +246,9 @@ def sink_upsampling(model) -> tuple[object, int, int]:
                     break
                 producer.output[idx] = out
                 graph.node.remove(resize)
-                for d in outputs[out].type.tensor_type.shape.dim[2:]:
+                for d, axis in zip(outputs[out].type.tensor_type.shape.dim[2:], ("h", "w")):
                     d.Clear()
-                    d.dim_param = "coarse"
+                    d.dim_param = f"coarse_{axis}"
                 removed += 1
                 break
             if len(users) != 1 or not _pointwise(users[0], out, consts):
