@@ -11,7 +11,15 @@
   ``dynamic`` (weights only, activations quantised at run time) or ``static``
   (activation ranges calibrated on given input tensors, MinMax, QOperator format).
 
-Both change the network's output slightly; ``benchmarks/mask_quality.py`` measures
+- :func:`sink_upsampling`: a nearest-neighbour upsampling by an integer factor commutes
+  with every layer that acts on each pixel alone (1x1 convolution, batch norm, ReLU,
+  clipping, arithmetic with constants); moved past them, those layers run on 1/s² of
+  the pixels, and one that reaches the output is left to the caller's label resize.
+  Exact: the same labels.
+- :func:`conv_transpose_as_conv`: a 1x1, stride-1 ConvTranspose is a Conv with
+  transposed weights; as a Conv, ``quantize: static`` quantises it (exact in float).
+
+The first two change the network's output slightly; ``benchmarks/mask_quality.py`` measures
 what that does to the masks.
 """
 from __future__ import annotations
