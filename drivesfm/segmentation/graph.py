@@ -15,7 +15,7 @@
   with every layer that acts on each pixel alone (1x1 convolution, batch norm, ReLU,
   clipping, arithmetic with constants); moved past them, those layers run on 1/s² of
   the pixels, and one that reaches the output is left to the caller's label resize.
-  Exact: the same labels.
+  Exact in floating point: the same labels.
 - :func:`conv_transpose_as_conv`: a 1x1, stride-1 ConvTranspose is a Conv with
   transposed weights; as a Conv, ``quantize: static`` quantises it (exact in float).
 
