@@ -135,11 +135,8 @@ def run_route(workspace: Path, anchor: bool) -> dict:
         from drivesfm.sequence import Sequence
 
         t, cpu = time.perf_counter(), tree_cpu_s()
-        with tempfile.TemporaryDirectory(prefix="anchor-", dir=workspace) as tmp:
-            os.environ["TMPDIR"] = tmp
-            a = run_anchor(Sequence.load(Path("data/sequence")))
-        result["anchor"] = {"wall_s": time.perf_counter() - t, "cpu_s": tree_cpu_s() - cpu,
-                            **{k: v for k, v in a.items() if isinstance(v, (int, float, str)) or v is None}}
+        a = run_anchor(Sequence.load(Path("data/sequence")))
+        result["anchor"] = {"wall_s": time.perf_counter() - t, "cpu_s": tree_cpu_s() - cpu, **a}
     return result
 
 
@@ -207,8 +204,9 @@ def print_route(r: dict) -> None:
           f"**{cpu / n:.3f}** | |")
     if "anchor" in r:
         a = r["anchor"]
-        print(f"plain pycolmap on the same frames: {a['wall_s']:.1f} s wall, {a['cpu_s']:.1f} s CPU, ATE "
-              f"{a.get('ate_rmse_m', float('nan')):.4f} m, registered {a.get('num_registered')}/{n}")
+        steps = ", ".join(f"{k} {v:.1f} s" for k, v in a["times_s"].items())
+        print(f"plain pycolmap on the same frames: {a['wall_s']:.1f} s wall ({steps}), {a['cpu_s']:.1f} s CPU, "
+              f"ATE {a['ate_rmse_m']:.4f} m, registered {a['num_registered']}/{n} in {a['num_models']} model(s)")
 
 
 def main() -> None:
