@@ -206,12 +206,23 @@ def test_cached_outputs_are_deterministic_and_forcing_a_stage_stops_there(worksp
 
 
 def test_a_road_param_reruns_only_what_reads_it(workspace):
-    """A real `dvc exp run`: the road stages, the evaluations that read them and the report."""
-    proc = dvc("exp", "run", "-S", "road.drift.smoothness=100", cwd=workspace)
-    variants = ("baseline", "temporal", "semantic", "moving")
-    expected = {f"{s}@{v}" for s in ("road", "evaluate") for v in variants} | {"report"}
-    assert ran_stages(proc.stdout + proc.stderr) == expected
-    restore(workspace)
+    """A real `dvc exp run`: the road stages, the evaluations that read them and the report.
+
+    The tiny sequence's models hold fewer road points than `road.min_road_points` (100);
+    lowering it moves the road stage on to its next check, a new reason without a scale,
+    which the evaluations then report."""
+    metrics = workspace / "metrics" / "temporal.json"
+    before = json.loads(metrics.read_text())["road_scale_reason"]
+    assert "road points in the model" in before, before
+    proc = dvc("exp", "run", "-S", "road.min_road_points=20", cwd=workspace)
+    try:
+        variants = ("baseline", "temporal", "semantic", "moving")
+        expected = {f"{s}@{v}" for s in ("road", "evaluate") for v in variants} | {"report"}
+        assert ran_stages(proc.stdout + proc.stderr) == expected
+        after = json.loads(metrics.read_text())["road_scale_reason"]
+        assert after != before and "frames with a road plane" in after, after
+    finally:
+        restore(workspace)
     assert "up to date" in dvc("status", cwd=workspace).stdout
 
 
@@ -221,7 +232,8 @@ def test_a_bundle_adjustment_param_reaches_only_what_reads_it(workspace):
     try:
         variants = ("baseline", "temporal", "semantic", "moving")
         changed = set(json.loads(dvc("status", "--json", cwd=workspace).stdout))
-        assert changed == {f"refine_bundle@{v}" for v in variants}, changed
+        # and the report, which states each variant's refinement
+        assert changed == {f"refine_bundle@{v}" for v in variants} | {"report"}, changed
         proc = dvc("repro", "--dry", "--force-downstream", cwd=workspace)
         expected = {f"{s}@{v}" for s in ("refine_bundle", "road", "evaluate") for v in variants} | {"report"}
         assert ran_stages(proc.stdout + proc.stderr) == expected
