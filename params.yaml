@@ -83,6 +83,7 @@ mapper:
   sequential:
     init_window: 10
     init_max_gap: 10
+    init_min_gap: 3
     init_min_tri_angles:
     - 4.0
     - 3.0

@@ -10,9 +10,14 @@ another. Here the frames' order is used instead, on pycolmap's
 adjustment as COLMAP):
 
 1. **Initial pair** in the first ``init_window`` frames of the model: the widest
-   pair (at most ``init_max_gap`` frames apart) that passes COLMAP's two-view
-   checks, trying the triangulation-angle thresholds ``init_min_tri_angles`` in
-   turn (a forward-moving camera rarely gives 4 degrees between near frames).
+   pair (``init_min_gap`` to ``init_max_gap`` frames apart) that passes COLMAP's
+   two-view checks, trying the triangulation-angle thresholds
+   ``init_min_tri_angles`` in turn (a forward-moving camera rarely gives 4 degrees
+   between near frames). Pairs closer than ``init_min_gap`` are tried only when no
+   wider one passes: between near frames of a forward-moving camera, a large
+   two-view angle is more often a wrong relative pose that fits the matches within
+   RANSAC's threshold (road plane and distant facades, near cars masked) than true
+   parallax, and a model seeded from it stays stretched where it began.
 2. **Frames in order**: those between the initial pair, then forward to the
    route's end, then backward to its start. A frame is registered by PnP
    against the model; if that fails, by PnP with the ``relaxed`` thresholds;
@@ -47,6 +52,7 @@ log = logging.getLogger(__name__)
 default_conf: dict[str, Any] = {
     "init_window": 10,          # frames at the start of a model searched for its initial pair
     "init_max_gap": 10,         # initial pair at most this many frames apart (matches limit it too)
+    "init_min_gap": 3,          # ... and at least this many, unless no wider pair passes
     "init_min_tri_angles": [4.0, 3.0, 2.0, 1.5, 1.0],  # degrees, tried in turn
     # inlier counts tried in turn for the initial pair, after mapper.init_min_num_inliers
     # (small or low-texture frames: no pair of the window reaches the mapper's count)
@@ -73,6 +79,7 @@ default_conf: dict[str, Any] = {
 rules = {
     "init_window": integer(min=2),
     "init_max_gap": integer(min=1),
+    "init_min_gap": integer(min=1),
     "init_min_tri_angles": list_of(number(above=0), min_len=1),
     "init_relaxed_min_num_inliers": list_of(integer(min=8)),
     "relaxed": {"abs_pose_min_num_inliers": integer(min=4), "abs_pose_max_error": number(above=0),
@@ -131,22 +138,25 @@ class SequentialMapper:
         n = len(self.order)
         counts = [opts.init_min_num_inliers] + [int(m) for m in c.init_relaxed_min_num_inliers
                                                 if int(m) < opts.init_min_num_inliers]
-        for min_inliers in counts:
-            opts.init_min_num_inliers = int(min_inliers)
-            for angle in c.init_min_tri_angles:
-                opts.init_min_tri_angle = float(angle)
-                for i in range(start, min(start + int(c.init_window), n - 1)):
-                    if self.registered[i]:
-                        continue
-                    for j in range(min(i + int(c.init_max_gap), n - 1), i, -1):
-                        if self.registered[j]:
+        min_gaps = sorted({min(int(c.init_min_gap), int(c.init_max_gap)), 1}, reverse=True)
+        for min_gap in min_gaps:
+            for min_inliers in counts:
+                opts.init_min_num_inliers = int(min_inliers)
+                for angle in c.init_min_tri_angles:
+                    opts.init_min_tri_angle = float(angle)
+                    for i in range(start, min(start + int(c.init_window), n - 1)):
+                        if self.registered[i]:
                             continue
-                        pose = self.mapper.estimate_initial_two_view_geometry(opts, self.order[i], self.order[j])
-                        if pose is not None:
-                            if min_inliers != counts[0]:
-                                log.info("initial pair %d-%d with the relaxed inlier count %d",
-                                         i, j, min_inliers)
-                            return i, j, pose, float(angle)
+                        for j in range(min(i + int(c.init_max_gap), n - 1), i + min_gap - 1, -1):
+                            if self.registered[j]:
+                                continue
+                            pose = self.mapper.estimate_initial_two_view_geometry(opts, self.order[i],
+                                                                                  self.order[j])
+                            if pose is not None:
+                                if min_inliers != counts[0] or min_gap != min_gaps[0]:
+                                    log.info("initial pair %d-%d with inlier count %d, gap %d",
+                                             i, j, min_inliers, j - i)
+                                return i, j, pose, float(angle)
         return None
 
     def _register(self, rec, f: int) -> str | None:

@@ -60,3 +60,43 @@ def test_sequential_mapper_is_deterministic(cut_street):
     assert a.keys() == b.keys()
     for name in a:
         np.testing.assert_array_equal(a[name], b[name])
+
+
+class _TwoViewOracle:
+    """Stands in for IncrementalMapper's two-view check: ``passes[(i, j)]`` is the largest
+    ``init_min_tri_angle`` (degrees) the pair passes."""
+
+    def __init__(self, passes):
+        self.passes = passes
+
+    def estimate_initial_two_view_geometry(self, opts, i, j):
+        return "pose" if self.passes.get((i, j), -1.0) >= opts.init_min_tri_angle else None
+
+
+def _initial_pair(passes, num_frames=12, **conf):
+    import pycolmap
+
+    from drivesfm.sequential_mapping import SequentialMapper, load_conf
+
+    mapper = SequentialMapper.__new__(SequentialMapper)  # no database: only the pair search runs
+    mapper.conf = load_conf(conf)
+    mapper.order = list(range(num_frames))
+    mapper.registered = np.zeros(num_frames, bool)
+    mapper.options = mapping.pipeline_options(mapping.load_conf(), seed=0)
+    mapper.mapper = _TwoViewOracle(passes)
+    return mapper._initial_pair(0)
+
+
+def test_initial_pair_prefers_wider_gaps_to_a_large_angle_between_near_frames():
+    # frames 0-1 and 3-5 pass the 4 degree threshold (a wrong pose fitting the matches), 2-6 only 2 degrees
+    passes = {(0, 1): 6.0, (3, 5): 6.0, (2, 6): 2.0}
+    i, j, _, angle = _initial_pair(passes)
+    assert (i, j, angle) == (2, 6, 2.0)
+    i, j, _, angle = _initial_pair(passes, init_min_gap=1)  # the previous rule: first frame, widest pair
+    assert (i, j, angle) == (0, 1, 4.0)
+
+
+def test_initial_pair_falls_back_to_near_frames_when_no_wider_pair_passes():
+    i, j, _, _ = _initial_pair({(4, 5): 1.0})
+    assert (i, j) == (4, 5)
+    assert _initial_pair({}) is None

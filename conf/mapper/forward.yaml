@@ -22,6 +22,7 @@ strategy: sequential
 sequential:
   init_window: 10
   init_max_gap: 10
+  init_min_gap: 3
   init_min_tri_angles: [4.0, 3.0, 2.0, 1.5, 1.0]
   init_relaxed_min_num_inliers: [50]   # tried after init_min_num_inliers finds no pair
   relaxed: {abs_pose_min_num_inliers: 15, abs_pose_max_error: 16.0, abs_pose_min_inlier_ratio: 0.1}
