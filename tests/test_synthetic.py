@@ -25,10 +25,10 @@ def scene(**overrides) -> synthetic.Scene:
     return synthetic.Scene(merge(synthetic.default_conf, overrides, where="dataset"))
 
 
-def write(tmp_path, name, **overrides):
+def write(tmp_path, name, ex=None, **overrides):
     out = tmp_path / name
     out.mkdir()
-    summary = datasets.materialize(OmegaConf.create({"name": "synthetic", **overrides}), out)
+    summary = datasets.materialize(OmegaConf.create({"name": "synthetic", **overrides}), out, ex=ex)
     return out, summary
 
 
@@ -81,6 +81,16 @@ def test_same_seed_same_bytes_other_seed_other_images(tmp_path):
     assert all(fa[k] == fb[k] for k in fa), [k for k in fa if fa[k] != fb[k]]
     images = [k for k in fa if k.startswith("images/")]
     assert all(fa[k] != fc[k] for k in images)
+
+
+def test_frames_rendered_on_worker_processes_are_the_same_bytes(tmp_path):
+    from drivesfm import executor
+
+    with executor.start({"workers": 2, "chunk_size": 2}) as ex:
+        pooled, _ = write(tmp_path, "pooled", ex=ex, seed=3, **TINY)
+    here, _ = write(tmp_path, "here", seed=3, **TINY)
+    fp, fh = read_all(pooled), read_all(here)
+    assert fp.keys() == fh.keys() and all(fp[k] == fh[k] for k in fp), [k for k in fp if fp[k] != fh[k]]
 
 
 # ------------------------------------------------------------------------------ geometry

@@ -1,9 +1,10 @@
 """Dataset readers and generators, each materialising into the layout of :mod:`drivesfm.sequence`.
 
 Each dataset module has a ``default_conf`` (with ``rules``, and optionally
-``check_conf(conf, where)`` for checks across keys) and ``materialize(conf, out_dir)
--> dict`` (the dict is stored as the sequence's ``summary.json``; keys ending in
-``time_s`` go to the stage's timing file instead). ``conf.name`` picks the module.
+``check_conf(conf, where)`` for checks across keys) and ``materialize(conf, out_dir,
+ex=None) -> dict`` (the dict is stored as the sequence's ``summary.json``; keys ending in
+``time_s`` go to the stage's timing file instead; ``ex``, a running
+:class:`drivesfm.executor.Executor` or None, is where per-frame work may run). ``conf.name`` picks the module.
 Whatever the dataset, the materialised sequence is checked
 (:func:`drivesfm.sequence.check_sequence`) before ``download`` puts it in place.
 """
@@ -58,9 +59,12 @@ def describe(conf) -> str:
     return module.describe(c)
 
 
-def materialize(conf: DictConfig, out_dir: Path) -> dict:
-    """Write the selected dataset into ``out_dir`` (an empty temporary directory), checked."""
+def materialize(conf: DictConfig, out_dir: Path, ex=None) -> dict:
+    """Write the selected dataset into ``out_dir`` (an empty temporary directory), checked.
+
+    ``ex``: an executor for the per-frame work (rendering the synthetic frames); None: here.
+    """
     conf = load_conf(conf)
-    summary = dataset_module(conf.name).materialize(conf, Path(out_dir))
+    summary = dataset_module(conf.name).materialize(conf, Path(out_dir), ex=ex)
     check_sequence(out_dir)
     return {"dataset": conf.name, "config": to_dict(conf), **summary}

@@ -226,7 +226,8 @@ def list_frames(image_dir: Path) -> list[int]:
 
 # --------------------------------------------------------------------------- materialize
 
-def materialize(conf, out_dir: Path) -> dict:
+def materialize(conf, out_dir: Path, ex=None) -> dict:
+    """``ex`` is unused: the frames are read and written (I/O), not computed."""
     frames = select_frames(conf)
     extra: dict = {}
     if conf.source == "url":

@@ -99,7 +99,8 @@ def frame_range(conf) -> list[int]:
     return list(range(conf.first, conf.last + 1, conf.stride))
 
 
-def materialize(conf, out_dir: Path) -> dict:
+def materialize(conf, out_dir: Path, ex=None) -> dict:
+    """``ex`` is unused: the frames are read and written (I/O), not computed."""
     if conf.root is None:
         raise ConfigError("dataset.root is not set: pass -S dataset.root=/path/to/kitti_odometry "
                           "(the folder with sequences/ and poses/)")

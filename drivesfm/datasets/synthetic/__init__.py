@@ -231,18 +231,47 @@ class Scene:
         return float(np.isin(labels, self.dynamic_ids).mean())
 
 
-def materialize(conf, out_dir: Path) -> dict:
+def worker_scene(conf: dict, threads: int | None = None) -> Scene:
+    """An executor worker's scene (:mod:`drivesfm.executor`): built once, renders any frame."""
+    from omegaconf import OmegaConf
+
+    return Scene(OmegaConf.create(conf))
+
+
+def render_frames(scene: Scene, indices: list[int]) -> list[tuple]:
+    """Chunk function: (image, labels, motion, seconds) of each frame index.
+
+    A frame depends only on the config and its index (its noise is seeded by both), so
+    where and in which chunk it is rendered changes no pixel.
+    """
+    out = []
+    for i in indices:
+        t = time.perf_counter()
+        img, labels, _, motion = scene.render(i, motion=True)
+        out.append((img, labels, motion, time.perf_counter() - t))
+    return out
+
+
+def materialize(conf, out_dir: Path, ex=None) -> dict:
+    """Render the sequence into ``out_dir``; the frames on ``ex`` (an executor) when given."""
+    from ...config import to_dict
+    from ...executor import Setup
+
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
     scene = Scene(conf)
     setup_s = time.perf_counter() - t0
     for sub in ("images", "labels", "motion"):
         (out_dir / sub).mkdir()
+    indices = range(len(scene))
+    if ex is None:
+        frames = (render_frames(scene, [i])[0] for i in indices)
+    else:
+        frames = ex.imap(render_frames, indices, Setup(worker_scene, to_dict(conf)))
     names, poses, fractions, times = [], {}, [], []
     moving_fractions = []
-    for i in progress(range(len(scene)), desc="render synthetic", unit="frame"):
-        t = time.perf_counter()
-        img, labels, _, motion = scene.render(i, motion=True)
+    for i, (img, labels, motion, seconds) in zip(indices, progress(frames, total=len(scene),
+                                                                   desc="render synthetic", unit="frame")):
         name = f"{i:06d}.png"
         if not cv2.imwrite(str(out_dir / "images" / name), img):
             raise OSError(f"could not write {out_dir / 'images' / name}")
@@ -252,7 +281,7 @@ def materialize(conf, out_dir: Path) -> dict:
         names.append(name)
         poses[name] = scene.poses[i]
         fractions.append(scene.dynamic_fraction(labels))
-        times.append(time.perf_counter() - t)
+        times.append(seconds)
     centres = scene.poses[:, :3, 3]
     route = scene.route
     summary = {
