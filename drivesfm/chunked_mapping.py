@@ -132,7 +132,9 @@ def map_chunk(task: ChunkTask) -> dict:
     models, extra = mapper.run()
     out = {"index": task.index, "range": [task.start, task.stop], "num_models": len(models),
            "model_sizes": [rec.num_reg_images() for rec in models], "model_dir": None,
-           "registration_methods": extra["registration_methods"], "num_merged": extra["num_merged"]}
+           "registration_methods": extra["registration_methods"], "num_merged": extra["num_merged"],
+           # initial pair of each model the chunk grew, as route frame indices
+           "init_pairs": [[task.start + f for f in m["init_pair"]] for m in extra["models"]]}
     best = models[0] if models else None
     registered = set(best.reg_image_ids()) if best is not None else set()
     out["num_registered"] = len(registered)

@@ -84,6 +84,8 @@ def test_chunks_merge_into_one_model_as_accurate_as_the_single_mapper(long_stree
     assert stats["unregistered_frames"] == [] and stats["num_merged"] == 2
     for chunk in stats["chunks"]:
         assert chunk["num_registered"] == 40 and chunk["unregistered_frames"] == [], chunk
+        (i, j), = chunk["init_pairs"]  # route frames, inside the chunk
+        assert chunk["range"][0] <= i < j < chunk["range"][1], chunk
     for chunk in stats["chunks"][1:]:
         assert chunk["alignment"]["shared_frames"] == 10
         assert chunk["alignment"]["num_inliers"] >= 0.8 * chunk["alignment"]["correspondences"], chunk
