@@ -75,6 +75,7 @@ stages:
     deps:
       - stages/moving_keypoints.py
       - drivesfm/segmentation/moving.py
+      - drivesfm/cityscapes.py
       - drivesfm/features.py
       - drivesfm/matching.py
       - data/sequence/frames.txt
@@ -115,6 +116,7 @@ stages:
       deps:
         - stages/match.py
         - drivesfm/matching.py
+        - drivesfm/pairs.py
         - drivesfm/revisits.py
         - data/sequence/frames.txt
         - data/sequence/camera.json
@@ -161,6 +163,8 @@ stages:
       deps:
         - stages/map.py
         - drivesfm/mapping.py
+        - drivesfm/sequential_mapping.py
+        - drivesfm/chunked_mapping.py
         - data/sequence/frames.txt
         - data/sequence/camera.json
         - data/sequence/images
@@ -226,6 +230,7 @@ stages:
       deps:
         - stages/evaluate.py
         - drivesfm/evaluation.py
+        - drivesfm/mapping.py
         - data/sequence/frames.txt
         - data/sequence/camera.json
         - data/sequence/poses.txt

@@ -1,0 +1,99 @@
+"""Every library module a stage's result depends on is one of its DVC deps.
+
+DVC re-runs a stage when one of its declared deps changes, so a module missing from
+``dvc.yaml`` is a change (a new mapper rule, say) that ``dvc repro`` silently does not
+apply. The stage modules' imports are followed through the package (static analysis,
+nothing is run); what is found must be declared, be infrastructure that changes no
+result, or be listed below with the reason it is only imported incidentally.
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Modules that move data or check configs, not results (their inputs are declared).
+INFRASTRUCTURE = {
+    "drivesfm/__init__.py", "drivesfm/artifacts.py", "drivesfm/io.py", "drivesfm/stage.py",
+    "drivesfm/config.py", "drivesfm/validate.py", "drivesfm/timing.py", "drivesfm/executor.py",
+    "drivesfm/progress.py", "drivesfm/sequence.py",
+}
+SEGMENTATION_PACKAGE = {"drivesfm/segmentation/__init__.py", "drivesfm/segmentation/graph.py",
+                        "drivesfm/segmentation/onnx_model.py", "drivesfm/segmentation/temporal.py"}
+#: stage -> modules it imports without their code deciding its outputs.
+INCIDENTAL = {
+    # the segmentation package imports its `moving` policy, which imports these
+    "segment": {"drivesfm/features.py", "drivesfm/matching.py"},
+    # `from drivesfm.segmentation import moving` runs the package's __init__
+    "moving_keypoints": SEGMENTATION_PACKAGE,
+    # pairs.py validates the revisit keys of a variant's pairs config
+    "pair": {"drivesfm/matching.py", "drivesfm/revisits.py"},
+    # variants.py (labels) validates pair configs; mapping.py (pose conversion) imports the mappers
+    "evaluate": {"drivesfm/variants.py", "drivesfm/pairs.py", "drivesfm/revisits.py", "drivesfm/matching.py",
+                 "drivesfm/sequential_mapping.py", "drivesfm/chunked_mapping.py"},
+    # figures and provenance: the results it reports are its declared deps
+    "report": SEGMENTATION_PACKAGE | {
+        "drivesfm/cityscapes.py", "drivesfm/datasets/__init__.py", "drivesfm/evaluation.py",
+        "drivesfm/features.py", "drivesfm/matching.py", "drivesfm/segmentation/moving.py"},
+}
+
+
+def module_file(name: str) -> Path | None:
+    path = ROOT.joinpath(*name.split("."))
+    if (path / "__init__.py").is_file():
+        return path / "__init__.py"
+    return path.with_suffix(".py") if path.with_suffix(".py").is_file() else None
+
+
+def imported_modules(path: Path, package: str) -> set[str]:
+    """drivesfm modules (and submodules named in ``from x import y``) that ``path`` imports."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[:len(parts) - (node.level - 1)] + ([node.module] if node.module else []))
+            else:
+                base = node.module or ""
+            if base.startswith("drivesfm"):
+                found |= {base} | {f"{base}.{alias.name}" for alias in node.names}
+        elif isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names if alias.name.startswith("drivesfm")}
+    return {name for name in found if module_file(name) is not None}
+
+
+def library_closure(stage_file: Path) -> set[str]:
+    """Repository-relative paths of every drivesfm module the stage imports, transitively."""
+    seen: set[Path] = set()
+    todo = [(stage_file, "stages")]
+    while todo:
+        path, package = todo.pop()
+        for name in imported_modules(path, package):
+            file = module_file(name)
+            if file not in seen:
+                seen.add(file)
+                todo.append((file, name if file.name == "__init__.py" else name.rsplit(".", 1)[0]))
+    return {p.relative_to(ROOT).as_posix() for p in seen}
+
+
+STAGES = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+
+
+@pytest.mark.parametrize("stage", sorted(STAGES))
+def test_stage_declares_the_library_code_it_runs(stage):
+    body = STAGES[stage].get("do", STAGES[stage])
+    module = body["cmd"].split()[2]  # python -m stages.<name> ...
+    deps = [d if isinstance(d, str) else next(iter(d)) for d in body.get("deps", [])]
+    used = library_closure(ROOT / (module.replace(".", "/") + ".py"))
+    undeclared = {m for m in used - INFRASTRUCTURE - INCIDENTAL.get(stage, set())
+                  if not any(m == d or m.startswith(d.rstrip("/") + "/") for d in deps)}
+    assert not undeclared, f"dvc.yaml stage {stage!r}: add to deps (or explain here): {sorted(undeclared)}"
+
+
+def test_the_closure_sees_relative_imports():
+    # map -> drivesfm.mapping -> `from . import sequential_mapping`: what was missing before
+    assert "drivesfm/sequential_mapping.py" in library_closure(ROOT / "stages" / "map.py")
