@@ -7,7 +7,7 @@ Usage (from the repository root, after ``dvc repro`` of a synthetic run):
 Scores the keypoint states of ``features/moving/states.h5`` (stage ``moving_keypoints``)
 against the synthetic generator's ``data/sequence/motion/`` images (0 not a
 dynamic-class object, 1 parked or standing, 2 moving) at each keypoint's pixel of
-``features/all``. ``--set`` (keys of ``segment.moving``, values as YAML) classifies the
+``features/all``. ``--set`` (keys of ``segment.moving``, OmegaConf dot-list syntax) classifies the
 keypoints anew with those settings on the run's masks and labels instead of reading the
 stage's states, and prints the time it took. Prints the machine, the table of ground
 truth against state, the share of the keypoints on moving objects that were dropped
@@ -23,7 +23,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -74,12 +73,7 @@ def main(argv=None) -> int:
     feats = artifacts.read_features(artifacts.keypoints_dir("all") / artifacts.FEATURES, names)
     params = OmegaConf.load("params.yaml")
     if args.set:
-        conf = OmegaConf.to_container(params.segment.moving)
-        for item in args.set:
-            key, sep, value = item.partition("=")
-            if not sep:
-                raise SystemExit(f"error: --set {item!r}: expected KEY=VALUE")
-            conf[key] = yaml.safe_load(value)
+        conf = OmegaConf.merge(params.segment.moving, OmegaConf.from_dotlist(args.set))
         t = time.perf_counter()
         classifier = moving.MotionClassifier(conf, sequence.camera, params.matching, seed=int(params.seed))
         states = classifier.classify(names, feats, lambda n: (

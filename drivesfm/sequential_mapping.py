@@ -39,6 +39,7 @@ statistics.
 """
 from __future__ import annotations
 
+import itertools
 import logging
 from typing import Any
 
@@ -135,29 +136,29 @@ class SequentialMapper:
         """(i, j, cam2_from_cam1, angle) of the widest acceptable pair near ``start``, or None."""
         c = self.conf
         opts = self.options.get_mapper()
-        n = len(self.order)
         counts = [opts.init_min_num_inliers] + [int(m) for m in c.init_relaxed_min_num_inliers
                                                 if int(m) < opts.init_min_num_inliers]
         min_gaps = sorted({min(int(c.init_min_gap), int(c.init_max_gap)), 1}, reverse=True)
-        for min_gap in min_gaps:
-            for min_inliers in counts:
-                opts.init_min_num_inliers = int(min_inliers)
-                for angle in c.init_min_tri_angles:
-                    opts.init_min_tri_angle = float(angle)
-                    for i in range(start, min(start + int(c.init_window), n - 1)):
-                        if self.registered[i]:
-                            continue
-                        for j in range(min(i + int(c.init_max_gap), n - 1), i + min_gap - 1, -1):
-                            if self.registered[j]:
-                                continue
-                            pose = self.mapper.estimate_initial_two_view_geometry(opts, self.order[i],
-                                                                                  self.order[j])
-                            if pose is not None:
-                                if min_inliers != counts[0] or min_gap != min_gaps[0]:
-                                    log.info("initial pair %d-%d with inlier count %d, gap %d",
-                                             i, j, min_inliers, j - i)
-                                return i, j, pose, float(angle)
+        for min_gap, min_inliers, angle in itertools.product(min_gaps, counts, c.init_min_tri_angles):
+            opts.init_min_num_inliers = int(min_inliers)
+            opts.init_min_tri_angle = float(angle)
+            for i, j in self._initial_candidates(start, min_gap):
+                pose = self.mapper.estimate_initial_two_view_geometry(opts, self.order[i], self.order[j])
+                if pose is not None:
+                    if min_inliers != counts[0] or min_gap != min_gaps[0]:
+                        log.info("initial pair %d-%d with inlier count %d, gap %d", i, j, min_inliers, j - i)
+                    return i, j, pose, float(angle)
         return None
+
+    def _initial_candidates(self, start: int, min_gap: int):
+        """Unregistered pairs (i, j) in search order: i from ``start`` on, j from the widest gap down."""
+        c, n = self.conf, len(self.order)
+        for i in range(start, min(start + int(c.init_window), n - 1)):
+            if self.registered[i]:
+                continue
+            for j in range(min(i + int(c.init_max_gap), n - 1), i + min_gap - 1, -1):
+                if not self.registered[j]:
+                    yield i, j
 
     def _register(self, rec, f: int) -> str | None:
         """Register frame ``f`` (PnP, relaxed PnP, structure-less); the method used or None.
