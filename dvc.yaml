@@ -186,14 +186,25 @@ stages:
       deps:
         - stages/refine_bundle.py
         - drivesfm/refinement
+        - drivesfm/road.py
+        - drivesfm/scale_drift.py
+        - drivesfm/cityscapes.py
         - data/sequence/frames.txt
         - data/sequence/camera.json
         - data/sequence/images
+        - data/masks/labels
         - models/mapped/${key}
       params:
         - refine.enabled
         - refine.dense_features
+        - refine.height_prior
         - refine.BA
+        - road.classes
+        - road.erode
+        - road.road_fraction
+        - road.ransac
+        - road.max_tilt_deg
+        - road.seed
       outs:
         - models/refined/${key}
       metrics:

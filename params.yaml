@@ -147,6 +147,25 @@ refine:
     max_kps_per_problem: 50
     min_track_length: 2
     prior_weight: 0.01
+  height_prior:
+    enabled: true
+    height_sigma: 0.05
+    height_loss:
+      name: cauchy
+      params:
+      - 2.0
+    reprojection_sigma_px: 1.0
+    reprojection_loss:
+      name: cauchy
+      params:
+      - 2.0
+    refine_normals: true
+    normal_sigma_deg: 0.1
+    max_depth: 15.0
+    min_points: 30
+    min_frames: 5
+    max_iterations: 50
+    function_tolerance: 1.0e-06
   BA:
     apply: true
     strategy: feature_reference

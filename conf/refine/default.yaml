@@ -1,5 +1,6 @@
-# Featuremetric refinement (drivesfm.refinement.default_conf), after Pixel-Perfect SfM:
-# keypoint adjustment (KA) before mapping, bundle adjustment (BA) after.
+# Refinement (drivesfm.refinement.default_conf): featuremetric keypoint adjustment (KA)
+# before mapping, after Pixel-Perfect SfM; after mapping, BA with a constant camera
+# height above the road (height_prior), then featuremetric bundle adjustment (BA).
 # Unknown keys are errors. Keys, meanings and measurements: docs/refinement.md.
 enabled: true
 dense_features:
@@ -29,6 +30,19 @@ KA:
   max_kps_per_problem: 50   # longer tracks are cut into pieces of consecutive images
   min_track_length: 2
   prior_weight: 0.01        # pull towards the initial keypoint (0 = as Pixel-Perfect SfM)
+height_prior:               # geometric BA: reprojection + camera height constant along the route
+  enabled: true
+  height_sigma: 0.05        # spread of a road point's height, fraction of the camera height
+  height_loss: {name: cauchy, params: [2.0]}        # on the normalised height residual
+  reprojection_sigma_px: 1.0
+  reprojection_loss: {name: cauchy, params: [2.0]}  # on the normalised reprojection error
+  refine_normals: true      # each frame's road normal (camera coordinates) is a parameter
+  normal_sigma_deg: 0.1     # ... held near the route's median normal (the camera's mounting)
+  max_depth: 15.0           # road observations farther than this many camera heights are not used
+  min_points: 30            # fewer road observations in a frame: no height residual there
+  min_frames: 5             # fewer frames with a road plane: no adjustment
+  max_iterations: 50
+  function_tolerance: 1.0e-6
 BA:
   apply: true
   strategy: feature_reference

@@ -1,2 +1,3 @@
-# No featuremetric refinement: keypoints and reconstruction are passed through unchanged.
+# No refinement: keypoints and reconstruction are passed through unchanged (no KA, no
+# height-prior BA, no featuremetric BA).
 enabled: false

@@ -62,9 +62,10 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from ..config import boolean, merge, to_dict
-from . import bundle_adjustment, dense, keypoint_adjustment
+from . import bundle_adjustment, dense, height_prior, keypoint_adjustment
 from . import bundle_adjustment as _ba
 from . import dense as _dense
+from . import height_prior as _hp
 from . import keypoint_adjustment as _ka
 from .bundle_adjustment import observation_keypoints, observation_mask, reprojection_errors
 from .dense import DenseExtractor, FeaturePatches, extract_features
@@ -74,19 +75,21 @@ __all__ = [
     "default_conf", "load_conf", "refine_keypoints", "refine_reconstruction", "matched_keypoints",
     "DenseExtractor", "FeaturePatches", "extract_features", "Tracks", "build_tracks",
     "reprojection_errors", "observation_keypoints", "observation_mask",
-    "dense", "keypoint_adjustment", "bundle_adjustment",
+    "dense", "keypoint_adjustment", "bundle_adjustment", "height_prior",
 ]
 
 default_conf: dict[str, Any] = {
     "enabled": True,
     "dense_features": _dense.default_conf,
     "KA": _ka.default_conf,
+    "height_prior": _hp.default_conf,
     "BA": _ba.default_conf,
 }
 rules = {
     "enabled": boolean(),
     "dense_features": _dense.rules,
     "KA": _ka.rules,
+    "height_prior": _hp.rules,
     "BA": _ba.rules,
 }
 
@@ -96,6 +99,7 @@ def load_conf(conf: Mapping[str, Any] | None = None, where: str = "refine"):
     c = merge(default_conf, conf, where=where, rules=rules)
     c.dense_features = _dense.load_conf(c.dense_features, where=f"{where}.dense_features")
     c.KA = _ka.load_conf(c.KA, where=f"{where}.KA")
+    c.height_prior = _hp.load_conf(c.height_prior, where=f"{where}.height_prior")
     c.BA = _ba.load_conf(c.BA, where=f"{where}.BA")
     return c
 
@@ -119,9 +123,10 @@ def _split_matches(matches, scores):
     return matches, scores
 
 
-def _used_conf(c, step: str) -> dict:
-    """The part of the refinement config that one step reads (its stage's declared params)."""
-    return {"enabled": c.enabled, "dense_features": to_dict(c.dense_features), step: to_dict(c[step])}
+def _used_conf(c, *steps: str) -> dict:
+    """The part of the refinement config that one stage's steps read (its declared params)."""
+    return {"enabled": c.enabled, "dense_features": to_dict(c.dense_features),
+            **{step: to_dict(c[step]) for step in steps}}
 
 
 def refine_keypoints(images: Mapping[str, Any] | Callable[[str], np.ndarray],
@@ -150,22 +155,37 @@ def refine_keypoints(images: Mapping[str, Any] | Callable[[str], np.ndarray],
 
 
 def refine_reconstruction(rec, images: Mapping[str, Any] | Callable[[str], np.ndarray],
-                          conf: Mapping[str, Any] | None = None, executor=None) -> dict:
-    """Featuremetric bundle adjustment of ``rec`` in place; returns statistics.
+                          conf: Mapping[str, Any] | None = None, executor=None,
+                          labels: Callable[[str], np.ndarray] | None = None,
+                          road_conf: Mapping[str, Any] | None = None) -> dict:
+    """Bundle adjustment of ``rec`` in place, after mapping; returns statistics.
 
-    Dense features are extracted around every 2D point of ``rec`` that observes a 3D point,
-    as tasks of ``executor`` (:mod:`drivesfm.executor`; default: in this process).
+    First, with ``height_prior.enabled`` and ``labels`` (image name -> Cityscapes trainIds),
+    the geometric BA with a constant camera height (:mod:`.height_prior`; ``road_conf``:
+    the road stage's settings that say which points are road), under ``"height_prior"``
+    in the statistics. Then the featuremetric BA: dense features are extracted around
+    every 2D point of ``rec`` that observes a 3D point, as tasks of ``executor``
+    (:mod:`drivesfm.executor`; default: in this process).
     """
     c = load_conf(conf)
-    if not (c.enabled and c.BA.apply):
+    if not c.enabled:
         return {"applied": False}
+    stats: dict[str, Any] = {"applied": False}
+    if c.height_prior.enabled:
+        if labels is None:
+            stats["height_prior"] = {"applied": False, "reason": "no road labels given"}
+        else:
+            stats["height_prior"] = _hp.height_prior_adjustment(rec, labels, c.height_prior, road_conf)
+    if not c.BA.apply:
+        stats["conf"] = _used_conf(c, "BA", "height_prior")
+        return stats
     t0 = time.perf_counter()
-    stats: dict[str, Any] = {"applied": True}
+    stats["applied"] = True
     features = extract_features(images, observation_keypoints(rec), c.dense_features,
                                 keep=observation_mask(rec), executor=executor)
     stats["dense_time_s"] = time.perf_counter() - t0
     stats["features_mb"] = features.nbytes / 2**20
     stats.update(_ba.bundle_adjustment(rec, features, c.BA))
     stats["total_time_s"] = time.perf_counter() - t0
-    stats["conf"] = _used_conf(c, "BA")
+    stats["conf"] = _used_conf(c, "BA", "height_prior")
     return stats

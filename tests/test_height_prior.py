@@ -1,0 +1,95 @@
+"""Bundle adjustment with a constant camera height (drivesfm.refinement.height_prior).
+
+The scene is test_road's: the synthetic default world's 30 m straight, a model built
+from the ground truth (rendered depth, 1 cm point noise) and moved by a known
+similarity; ``drifted`` is that model with a 40 % scale drift injected along the
+straight (points and centres warped, rotations kept), which plain BA cannot see.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivesfm import refinement
+from drivesfm.config import ConfigError
+from drivesfm.evaluation import evaluate_trajectory
+from drivesfm.mapping import camera_poses
+from drivesfm.refinement import height_prior
+from test_road import drifted, scene  # noqa: F401  (module-scoped fixtures)
+
+
+def ate(scene, rec) -> float:
+    return evaluate_trajectory(scene["names"], scene["poses"], camera_poses(rec))["ate"]["rmse"]
+
+
+def copy(rec):
+    import pycolmap
+
+    return pycolmap.Reconstruction(rec)
+
+
+@pytest.fixture(scope="module")
+def corrected(scene, drifted):  # noqa: F811
+    rec = copy(drifted)
+    stats = height_prior.height_prior_adjustment(rec, scene["labels"], None)
+    return rec, stats
+
+
+def test_removes_an_injected_scale_drift(scene, drifted, corrected):  # noqa: F811
+    rec, stats = corrected
+    before, after = ate(scene, drifted), ate(scene, rec)
+    assert stats["applied"] and stats["num_frames_with_plane"] >= 25
+    assert before > 0.15
+    assert after < 0.25 * before
+    # the camera heights above the frames' road planes agree again
+    assert stats["height_spread_before"] > 0.05
+    assert stats["height_spread_after"] < 0.3 * stats["height_spread_before"]
+    # and the model still fits its keypoints
+    assert stats["reprojection_error_after_px"] < 0.5
+
+
+def test_undrifted_model_changes_little(scene):  # noqa: F811
+    rec = copy(scene["rec"])
+    before = ate(scene, rec)
+    stats = height_prior.height_prior_adjustment(rec, scene["labels"], None)
+    assert stats["applied"]
+    assert ate(scene, rec) < before + 0.01
+
+
+def test_same_input_same_result(scene, drifted, corrected):  # noqa: F811
+    rec = copy(drifted)
+    stats = height_prior.height_prior_adjustment(rec, scene["labels"], None)
+    assert stats["final_cost"] == corrected[1]["final_cost"]
+    a = {n: p for n, p in camera_poses(rec).items()}
+    b = camera_poses(corrected[0])
+    assert all(np.array_equal(a[n], b[n]) for n in a)
+
+
+def test_without_road_nothing_changes_and_the_reason_is_given(scene, drifted):  # noqa: F811
+    rec = copy(drifted)
+    no_road = {n: np.full_like(v, 255) for n, v in scene["labels"].items()}
+    stats = height_prior.height_prior_adjustment(rec, no_road, None)
+    assert not stats["applied"] and "frames with a road plane" in stats["reason"]
+    a, b = camera_poses(rec), camera_poses(drifted)
+    assert all(np.array_equal(a[n], b[n]) for n in a)
+
+
+def test_switched_off_or_without_labels(scene, drifted):  # noqa: F811
+    rec = copy(drifted)
+    assert height_prior.height_prior_adjustment(rec, scene["labels"], {"enabled": False}) == \
+        {"applied": False, "reason": "disabled"}
+    stats = refinement.refine_reconstruction(rec, scene["images"], {"BA": {"apply": False}})
+    assert stats["height_prior"] == {"applied": False, "reason": "no road labels given"}
+    stats = refinement.refine_reconstruction(rec, scene["images"], {"BA": {"apply": False}},
+                                             labels=scene["labels"].__getitem__)
+    assert stats["height_prior"]["applied"] and not stats["applied"]
+    assert stats["conf"]["height_prior"]["height_sigma"] == height_prior.default_conf["height_sigma"]
+
+
+def test_config_errors():
+    with pytest.raises(ConfigError, match="refine.height_prior"):
+        height_prior.load_conf({"sigma": 1.0})
+    with pytest.raises(ConfigError, match="height_sigma"):
+        height_prior.load_conf({"height_sigma": 0})
+    with pytest.raises(ConfigError, match="height_loss"):
+        height_prior.load_conf({"height_loss": {"name": "cauchy", "params": []}})
