@@ -133,9 +133,10 @@ def reference_table(reference: dict, labels: dict[str, str]) -> list[str]:
 
 
 def refinement_status(m: dict) -> str:
-    """Which featuremetric steps a variant's run applied: KA+BA, KA, BA or off."""
-    ka, ba = m.get("keypoint_adjustment"), m.get("bundle_adjustment")
-    return "KA+BA" if ka and ba else "KA" if ka else "BA" if ba else "off"
+    """Which refinement steps a variant's run applied, in order: KA, height (the height-prior BA), BA; or off."""
+    steps = [name for name, key in (("KA", "keypoint_adjustment"), ("height", "height_prior"),
+                                    ("BA", "bundle_adjustment")) if m.get(key)]
+    return "+".join(steps) or "off"
 
 
 def details_table(metrics: list[dict]) -> list[str]:

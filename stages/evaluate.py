@@ -33,6 +33,10 @@ def load_model(folder):
     return mapping.camera_poses(rec), rec.compute_mean_reprojection_error()
 
 
+def _pct(fraction):
+    return None if fraction is None else 100.0 * fraction
+
+
 def main(params, args):
     name, variant = variant_arg(params, args)
     sequence = Sequence.load(artifacts.SEQUENCE)
@@ -42,6 +46,7 @@ def main(params, args):
     pairing = artifacts.read_summary(artifacts.pairs_dir(name))
     matched = artifacts.read_summary(artifacts.matches_dir(name))
     road = artifacts.read_summary(artifacts.road_dir(name))
+    height = refined.get("height_prior") or {}
     final_poses, final_error = load_model(artifacts.refined_dir(name))
     mapped_poses, mapped_error = load_model(artifacts.mapped_dir(name))
     result = evaluation.evaluate_trajectory(sequence.names, sequence.poses, final_poses, params.evaluation,
@@ -89,6 +94,10 @@ def main(params, args):
         "reprojection_error_before_ba_px": refined.get("reprojection_error_before_px"),
         "reprojection_error_after_ba_px": refined.get("reprojection_error_after_px"),
         "keypoint_adjustment": bool(ka.get("applied")), "bundle_adjustment": bool(refined.get("applied")),
+        "height_prior": bool(height.get("applied")),
+        # robust spread (1.4826 MAD / median) of the frames' camera heights above their road planes
+        "camera_height_spread_mapped_pct": _pct(height.get("height_spread_before")),
+        "camera_height_spread_adjusted_pct": _pct(height.get("height_spread_after")),
         "num_models": mapped["num_models"], "num_pairs": matched["num_pairs"],
         "pairs_method": pairing.get("method"), "window_k": pairing.get("k"),
         "num_widened_frames": matched.get("num_widened_frames", 0),

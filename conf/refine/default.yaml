@@ -1,6 +1,6 @@
 # Refinement (drivesfm.refinement.default_conf): featuremetric keypoint adjustment (KA)
-# before mapping, after Pixel-Perfect SfM; after mapping, BA with a constant camera
-# height above the road (height_prior), then featuremetric bundle adjustment (BA).
+# before mapping, after Pixel-Perfect SfM; after mapping, featuremetric bundle adjustment
+# (BA), then BA with a constant camera height above the road (height_prior).
 # Unknown keys are errors. Keys, meanings and measurements: docs/refinement.md.
 enabled: true
 dense_features:

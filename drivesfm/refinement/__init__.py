@@ -156,36 +156,35 @@ def refine_keypoints(images: Mapping[str, Any] | Callable[[str], np.ndarray],
 
 def refine_reconstruction(rec, images: Mapping[str, Any] | Callable[[str], np.ndarray],
                           conf: Mapping[str, Any] | None = None, executor=None,
-                          labels: Callable[[str], np.ndarray] | None = None,
+                          labels: Callable[[str], np.ndarray] | Mapping[str, np.ndarray] | None = None,
                           road_conf: Mapping[str, Any] | None = None) -> dict:
     """Bundle adjustment of ``rec`` in place, after mapping; returns statistics.
 
-    First, with ``height_prior.enabled`` and ``labels`` (image name -> Cityscapes trainIds),
-    the geometric BA with a constant camera height (:mod:`.height_prior`; ``road_conf``:
-    the road stage's settings that say which points are road), under ``"height_prior"``
-    in the statistics. Then the featuremetric BA: dense features are extracted around
-    every 2D point of ``rec`` that observes a 3D point, as tasks of ``executor``
-    (:mod:`drivesfm.executor`; default: in this process).
+    First the featuremetric BA (``BA.apply``): dense features are extracted around every
+    2D point of ``rec`` that observes a 3D point, as tasks of ``executor``
+    (:mod:`drivesfm.executor`; default: in this process). Then, with
+    ``height_prior.enabled`` and ``labels`` (image name -> Cityscapes trainIds), the
+    geometric BA with a constant camera height (:mod:`.height_prior`; ``road_conf``: the
+    road stage's settings that say which points are road), under ``"height_prior"`` in
+    the statistics: it holds the scale along the route, which the featuremetric BA
+    (scale fixed by two cameras only) leaves where mapping put it.
     """
     c = load_conf(conf)
     if not c.enabled:
         return {"applied": False}
-    stats: dict[str, Any] = {"applied": False}
+    t0 = time.perf_counter()
+    stats: dict[str, Any] = {"applied": bool(c.BA.apply)}
+    if c.BA.apply:
+        features = extract_features(images, observation_keypoints(rec), c.dense_features,
+                                    keep=observation_mask(rec), executor=executor)
+        stats["dense_time_s"] = time.perf_counter() - t0
+        stats["features_mb"] = features.nbytes / 2**20
+        stats.update(_ba.bundle_adjustment(rec, features, c.BA))
     if c.height_prior.enabled:
         if labels is None:
             stats["height_prior"] = {"applied": False, "reason": "no road labels given"}
         else:
             stats["height_prior"] = _hp.height_prior_adjustment(rec, labels, c.height_prior, road_conf)
-    if not c.BA.apply:
-        stats["conf"] = _used_conf(c, "BA", "height_prior")
-        return stats
-    t0 = time.perf_counter()
-    stats["applied"] = True
-    features = extract_features(images, observation_keypoints(rec), c.dense_features,
-                                keep=observation_mask(rec), executor=executor)
-    stats["dense_time_s"] = time.perf_counter() - t0
-    stats["features_mb"] = features.nbytes / 2**20
-    stats.update(_ba.bundle_adjustment(rec, features, c.BA))
     stats["total_time_s"] = time.perf_counter() - t0
     stats["conf"] = _used_conf(c, "BA", "height_prior")
     return stats

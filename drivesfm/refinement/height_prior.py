@@ -28,9 +28,11 @@ height above the road. Here that rigidity becomes residuals of one joint BA:
    a height residual is a one-row observation of the same camera and point). No scale is
    fixed: ``H`` holds it.
 
-It runs on the mapped model before the featuremetric BA (``refine.height_prior``): the
-featuremetric BA then aligns features on a model whose scale no longer drifts. It uses
-the segmentation's road labels and no ground truth.
+It runs after the featuremetric BA (``refine.height_prior``; stage ``refine_bundle``), so
+its result is the final model: run before it, the featuremetric BA (whose gauge fixes the
+scale by two cameras only) gave part of the gain back (KITTI 06: 0.020 m after the height
+prior, 0.024-0.029 m after both). It uses the segmentation's road labels and no ground
+truth.
 """
 from __future__ import annotations
 
