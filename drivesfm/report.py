@@ -133,9 +133,9 @@ def reference_table(reference: dict, labels: dict[str, str]) -> list[str]:
 
 
 def refinement_status(m: dict) -> str:
-    """Which refinement steps a variant's run applied, in order: KA, height (the height-prior BA), BA; or off."""
-    steps = [name for name, key in (("KA", "keypoint_adjustment"), ("height", "height_prior"),
-                                    ("BA", "bundle_adjustment")) if m.get(key)]
+    """Which refinement steps a variant's run applied, in order: KA, BA, height (the height-prior BA); or off."""
+    steps = [name for name, key in (("KA", "keypoint_adjustment"), ("BA", "bundle_adjustment"),
+                                    ("height", "height_prior")) if m.get(key)]
     return "+".join(steps) or "off"
 
 
