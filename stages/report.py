@@ -115,9 +115,11 @@ def main(params, args):
         lines += report.reference_table(ref, labels)
     lines += ["## Details", "", *report.details_table(metrics), "",
               "Refinement: featuremetric keypoint adjustment before mapping (KA) and bundle "
-              "adjustment after (BA); `-S refine=off` switches both off. Reprojection errors "
-              "mapped → final are COLMAP's mean over 3D points; BA's own are means over the "
-              "observations it refines.", ""]
+              "adjustment after (BA), then a geometric BA in which the camera's height above the "
+              "road is the same in every frame (height, `refine.height_prior`: it holds the scale "
+              "along the route); `-S refine=off` switches all three off. \"ATE before BA\" is the "
+              "model as mapped. Reprojection errors mapped → final are COLMAP's mean over 3D points; "
+              "BA's own are the featuremetric BA's means over the observations it refines.", ""]
     lines += report.road_table(metrics, roads)
     lines += report.drift_table(metrics, roads)
     lines += ["## Trajectories (top view)", "", "![trajectories](figures/trajectories.png)", "",
