@@ -25,9 +25,12 @@ Before mapping (keypoint adjustment; coordinates in the COLMAP convention, pixel
 After mapping (bundle adjustment, in place on a pycolmap.Reconstruction whose 2D
 points are the keypoints the mapper was given)::
 
-    ba_stats = refinement.refine_reconstruction(rec, images, conf, executor)
+    ba_stats = refinement.refine_reconstruction(rec, images, conf, executor,
+                                                labels=labels, road_conf=params.road)
     # rec: poses and 3D points updated (intrinsics only with BA.refine_intrinsics)
     # ba_stats["reprojection_error_before_px"], ["reprojection_error_after_px"], ...
+    # ba_stats["height_prior"]: the constant-camera-height BA that follows (labels:
+    # name -> Cityscapes trainIds; without them it is skipped and says so)
 
 Both return ``{"applied": False, ...}`` and change nothing when ``enabled`` (or
 ``KA.apply`` / ``BA.apply``) is false. Both extract the dense features they need

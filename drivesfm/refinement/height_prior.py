@@ -12,7 +12,9 @@ height above the road. Here that rigidity becomes residuals of one joint BA:
 2. **Each frame's road normal** in its camera's coordinates, fitted (RANSAC, then least
    squares: :func:`drivesfm.road.fit_local_plane`) to its road observations; a frame with
    fewer than ``min_points`` of them, or no plane, has no height residual. The normals
-   stay fixed: scale drift does not rotate them.
+   are parameters (``refine_normals``), held near the route's median normal by
+   ``normal_sigma_deg`` (the camera's mounting): fixed at their own fits they carry the
+   fits' noise into the cameras' tilt (docs/refinement.md has the comparison).
 3. **The height** ``H`` every camera should have above its road: the median of the
    frames' fitted heights, in model units. So the prior says *the camera height is
    constant*, not what it is in metres: the model's overall scale stays where mapping
@@ -22,11 +24,12 @@ height above the road. Here that rigidity becomes residuals of one joint BA:
 
        sum_obs rho_r(|pi(R_i (X_j - c_i)) - x_obs|^2 / sigma_px^2)
      + sum_road rho_h(((n_i . R_i (X_j - c_i) + H) / (height_sigma H))^2)
+     + sum_i |n_i - n_median|^2 / normal_sigma^2
 
    by Levenberg-Marquardt with analytic Jacobians and the Schur complement on the points
    (the featuremetric BA's solver, :class:`drivesfm.refinement.bundle_adjustment._SchurSolver`;
-   a height residual is a one-row observation of the same camera and point). No scale is
-   fixed: ``H`` holds it.
+   a height residual is a one-row observation of the same camera and point; a frame's
+   normal adds 2 parameters to its 6). No scale is fixed: ``H`` holds it.
 
 It runs after the featuremetric BA (``refine.height_prior``; stage ``refine_bundle``), so
 its result is the final model: run before it, the featuremetric BA (whose gauge fixes the
