@@ -109,14 +109,41 @@ def test_epipolar_alone_cannot_see_the_lead_car():
 
 def test_too_few_votes_is_unsure():
     names, feats, load, truth = frames()
-    conf = {"window": 1, "min_votes": 3, "pool_radius_px": 0}
+    conf = {"window": 1, "min_votes": 3, "pool_radius_px": 0, "track_weight": 0.0}
     states = moving.MotionClassifier(conf, CAM).classify(names, feats, load)
     dyn = np.concatenate([states[n][truth[n] != "static"] for n in names])
-    assert (dyn == moving.UNSURE).all()  # a window of 1 gives at most 2 votes
+    assert (dyn == moving.UNSURE).all()  # a window of 1 gives at most 2 votes of its own
     # pooling the votes of nearby keypoints on the same object decides them
     states = moving.MotionClassifier({**conf, "pool_radius_px": 40}, CAM).classify(names, feats, load)
     dyn = np.concatenate([states[n][truth[n] != "static"] for n in names])
     assert (dyn != moving.UNSURE).mean() > 0.5
+
+
+def test_track_votes_decide_for_the_frames_that_cannot_tell():
+    names, feats, load, truth = frames()
+    conf = {"window": 1, "min_votes": 3, "pool_radius_px": 0}
+    # alone, a window of 1 gives at most 2 votes: every dynamic keypoint is unsure (above);
+    # along its track (the object's keypoints matched through the 8 frames) it has enough
+    states = moving.MotionClassifier({**conf, "track_weight": 1.0}, CAM).classify(names, feats, load)
+    share = {k: np.concatenate([states[n][truth[n] == k] for n in names]) for k in ("parked", "lead", "crossing")}
+    assert (share["parked"] == moving.KEPT).mean() > 0.8
+    assert (share["lead"] == moving.MOVING).mean() > 0.8 and (share["crossing"] == moving.MOVING).mean() > 0.8
+
+
+def test_pool_tracks_adds_the_rest_of_the_track_by_weight():
+    agree = [np.array([1, 0, 0]), np.array([0, 2])]
+    total = [np.array([1, 1, 0]), np.array([3, 2])]
+    links = [(0, 1, np.array([[0, 1], [2, 1]]))]  # frame 0's keypoints 0 and 2 are frame 1's keypoint 1
+    a, t = moving.pool_tracks(agree, total, links, 1.0)
+    np.testing.assert_array_equal(a[0], [3, 0, 3])  # track {0:0, 0:2, 1:1}: 1 + 0 + 2 agreeing
+    np.testing.assert_array_equal(t[0], [3, 1, 3])
+    np.testing.assert_array_equal(a[1], [0, 3])
+    a, t = moving.pool_tracks(agree, total, links, 0.5)
+    np.testing.assert_array_equal(a[0], [2, 0, 1.5])  # own + half of the others'
+    a, t = moving.pool_tracks(agree, total, [], 0.5)  # no tracks: own votes
+    np.testing.assert_array_equal(a[1], [0, 2])
+    with pytest.raises(ConfigError, match="track_weight"):
+        moving.load_conf({"track_weight": 1.5})
 
 
 def test_geometry_helpers():

@@ -38,6 +38,12 @@ For every frame pair (i, j) with ``0 < |i - j| <= window``:
    or a median parallax of the static inliers under ``min_parallax_px``: the camera at
    rest or only rotating) abstains for all its keypoints.
 
+With ``track_weight`` w > 0, a keypoint's votes become its own plus w times those of
+the other keypoints of its track (the connected components of the dynamic-dynamic
+matches of the window's pairs): a moving object moves in every frame, but a pair sees it
+only where it has parallax and leaves the epipolar line, so the frames that can tell
+vote for those that cannot.
+
 A dynamic-class keypoint with at least ``min_votes`` votes is kept when at least
 ``min_agreement`` of them agree, else dropped as moving. A
 keypoint with fewer votes (often: not matched in enough neighbours) takes the pooled
@@ -82,6 +88,8 @@ default_conf = {
     "min_agreement": 0.5,        # share of agreeing votes that keeps a keypoint
     "pool_radius_px": 40.0,      # keypoints with too few votes pool those of the same mask
                                  # component within this radius (0: no pooling)
+    "track_weight": 0.5,         # share of its track's votes a keypoint adds to its own
+                                 # (0: own votes only; 1: every keypoint of a track votes alike)
 }
 
 
@@ -104,6 +112,8 @@ def load_conf(conf=None):
             raise ConfigError(f"segment.moving.{key} must be an integer >= 1, got {c[key]!r}")
     if float(c.pool_radius_px) < 0:
         raise ConfigError(f"segment.moving.pool_radius_px must be >= 0, got {c.pool_radius_px!r}")
+    if not 0.0 <= float(c.track_weight) <= 1.0:
+        raise ConfigError(f"segment.moving.track_weight must be in [0, 1], got {c.track_weight!r}")
     if not 0.0 < float(c.min_agreement) <= 1.0:
         raise ConfigError(f"segment.moving.min_agreement must be in (0, 1], got {c.min_agreement!r}")
     return c
@@ -293,6 +303,7 @@ class MotionClassifier:
         agree = {n: np.zeros(len(feats[n]["keypoints"]), np.int32) for n in names}
         total = {n: np.zeros(len(feats[n]["keypoints"]), np.int32) for n in names}
         dynamic, components = {}, {}
+        links: list[tuple[int, int, np.ndarray]] = []  # (i, j, dynamic-dynamic matches)
         cache: dict[int, Frame] = {}
         for i in range(len(names)):
             if i not in cache:
@@ -306,6 +317,8 @@ class MotionClassifier:
                     continue
                 m = mutual_nearest_neighbours(f0.unit, f1.unit, self.match_conf.max_ratio,
                                               self.match_conf.max_distance, self.match_conf.cross_check)
+                if c.track_weight > 0:
+                    links.append((i, j, m[f0.dynamic[m[:, 0]] & f1.dynamic[m[:, 1]]]))
                 pose = self.relative_pose(f0, f1, m) if len(m) else None
                 if pose is None:
                     continue
@@ -317,6 +330,10 @@ class MotionClassifier:
                     np.add.at(agree[name], idx, (vote > 0).astype(np.int32))
                     np.add.at(total[name], idx, (vote != 0).astype(np.int32))
             cache.pop(i, None)
+        if c.track_weight > 0:
+            agree, total = pool_tracks([agree[n] for n in names], [total[n] for n in names], links,
+                                       float(c.track_weight))
+            agree, total = dict(zip(names, agree)), dict(zip(names, total))
         return {n: self.decide(dynamic[n], components[n], feats[n]["keypoints"], agree[n], total[n])
                 for n in names}
 
@@ -345,6 +362,33 @@ class MotionClassifier:
         s[decided] = MOVING
         s[keep] = KEPT
         return s
+
+
+def pool_tracks(agree: list[np.ndarray], total: list[np.ndarray], links, weight: float):
+    """Votes of each keypoint plus ``weight`` times those of the rest of its track.
+
+    ``links``: (i, j, matches) of dynamic-class keypoints between frames i and j; the
+    connected components of these matches are the tracks. A moving object moves in
+    every frame, but a pair sees it only where it has parallax and leaves the epipolar
+    line: pooling along the track lets the frames that can tell decide for those that
+    cannot. Returns float arrays per frame.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    offsets = np.cumsum([0] + [len(a) for a in agree])
+    a = np.concatenate(agree).astype(np.float64)
+    t = np.concatenate(total).astype(np.float64)
+    edges = [np.stack([m[:, 0] + offsets[i], m[:, 1] + offsets[j]], axis=1) for i, j, m in links if len(m)]
+    if edges:
+        e = np.concatenate(edges)
+        n = int(offsets[-1])
+        graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+        _, track = connected_components(graph, directed=False)
+        a = a + weight * (np.bincount(track, a)[track] - a)
+        t = t + weight * (np.bincount(track, t)[track] - t)
+    return ([a[offsets[k]:offsets[k + 1]] for k in range(len(agree))],
+            [t[offsets[k]:offsets[k + 1]] for k in range(len(agree))])
 
 
 def counts(states: np.ndarray) -> dict[str, int]:
