@@ -11,11 +11,17 @@ Paths are relative to the repository root (where DVC runs the stages) and match
   ``scales``, ``orientations`` (N,) float32, ``descriptors`` (N, 128) uint8 and the
   attribute ``image_size`` = (width, height); root attributes describe the file;
 - ``pairs.txt``: one ``name0 name1`` per line, name0 the earlier frame;
-- ``matches.h5``: group ``<name0>/<name1>`` per listed pair with ``matches`` (M, 2)
-  int32 verified keypoint indices, ``scores`` (M,) float32 descriptor cosine
-  similarity, attributes ``num_putative``, ``config`` (COLMAP's two-view
-  configuration) and ``tri_angle`` (median triangulation angle of the inliers,
-  degrees); pairs that failed verification have zero matches;
+- ``matches.h5``: one table of the listed pairs, ordered by (name0, name1), with
+  columns ``images`` (K,) image names, ``pairs`` (P, 2) int32 indices into ``images``,
+  ``offsets`` (P + 1,) int64 (pair p's matches are rows ``offsets[p]:offsets[p+1]``),
+  ``matches`` (M, 2) int32 verified keypoint indices, ``scores`` (M,) float32
+  descriptor cosine similarity, ``num_putative`` (P,) int32, ``config`` (P,) COLMAP's
+  two-view configuration and ``tri_angle`` (P,) float64 (median triangulation angle of
+  the inliers, degrees); pairs that failed verification have zero matches; root
+  attribute ``format`` = :data:`MATCHES_FORMAT`. (A table, not a group per pair: an
+  exhaustive 150-frame run has 11,175 pairs, which h5py reads group by group in 10 s
+  and as columns in milliseconds. Files of the earlier group-per-pair layout, without
+  ``format``, are still read.)
 - ``matches/<variant>/revisits.json`` (variants with ``pairs.revisits.enabled``): the
   revisit search's settings, counts, and every candidate, ``accepted`` or ``rejected``
   with its reason (:func:`drivesfm.revisits.find_revisits`; :func:`write_revisits`);
@@ -211,19 +217,36 @@ def read_pairs(path: str | Path) -> list[tuple[str, str]]:
 
 # --------------------------------------------------------------------------- matches
 
+MATCHES_FORMAT = "drivesfm.matches/2"
+
+
 def write_matches(path: str | Path, results: dict[tuple[str, str], dict],
                   attrs: dict | None = None) -> None:
+    """Write ``{(name0, name1): {matches, scores, num_putative, config, tri_angle}}`` atomically."""
+    keys = sorted(results)
+    images = sorted({n for pair in keys for n in pair})
+    index = {n: i for i, n in enumerate(images)}
+    counts = [len(results[k]["matches"]) for k in keys]
+    offsets = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)]).astype(np.int64)
+    def column(key, dtype, width):
+        parts = [np.asarray(results[k][key], dtype).reshape(-1, *width) for k in keys]
+        return np.concatenate(parts) if parts else np.zeros((0, *width), dtype)
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             for key, value in (attrs or {}).items():
                 f.attrs[key] = value
-            for (a, b), res in results.items():
-                g = f.require_group(a).create_group(b)
-                g.create_dataset("matches", data=res["matches"])
-                g.create_dataset("scores", data=res["scores"])
-                g.attrs["num_putative"] = res["num_putative"]
-                g.attrs["config"] = res["config"]
-                g.attrs["tri_angle"] = res.get("tri_angle", np.nan)
+            f.attrs["format"] = MATCHES_FORMAT
+            f.create_dataset("images", data=np.array(images, dtype=object), dtype=h5py.string_dtype())
+            f.create_dataset("pairs", data=np.array([[index[a], index[b]] for a, b in keys],
+                                                    np.int32).reshape(-1, 2))
+            f.create_dataset("offsets", data=offsets)
+            f.create_dataset("matches", data=column("matches", np.int32, (2,)))
+            f.create_dataset("scores", data=column("scores", np.float32, ()))
+            f.create_dataset("num_putative", data=np.array([results[k]["num_putative"] for k in keys], np.int32))
+            f.create_dataset("config", data=np.array([results[k]["config"] for k in keys], dtype=object),
+                             dtype=h5py.string_dtype())
+            f.create_dataset("tri_angle", data=np.array([results[k].get("tri_angle", np.nan) for k in keys],
+                                                        np.float64))
 
 
 def read_matches(path: str | Path) -> dict[tuple[str, str], dict]:
@@ -231,15 +254,37 @@ def read_matches(path: str | Path) -> dict[tuple[str, str], dict]:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: matches file not found")
-    out = {}
     with h5py.File(path, "r") as f:
-        for a in f:
-            for b in f[a]:
-                g = f[a][b]
-                out[(a, b)] = {"matches": g["matches"][()], "scores": g["scores"][()],
-                               "num_putative": int(g.attrs["num_putative"]),
-                               "config": str(g.attrs["config"]),
-                               "tri_angle": float(g.attrs.get("tri_angle", np.nan))}
+        if "format" not in f.attrs:
+            return _read_matches_groups(f)
+        if f.attrs["format"] != MATCHES_FORMAT:
+            raise InputError(f"{path}: matches format {f.attrs['format']!r}, this version reads "
+                             f"{MATCHES_FORMAT!r}")
+        images = [n.decode() if isinstance(n, bytes) else str(n) for n in f["images"][()]]
+        pairs, offsets = f["pairs"][()], f["offsets"][()]
+        matches, scores = f["matches"][()], f["scores"][()]
+        putative, angle = f["num_putative"][()], f["tri_angle"][()]
+        config = [c.decode() if isinstance(c, bytes) else str(c) for c in f["config"][()]]
+    if len(offsets) != len(pairs) + 1 or offsets[-1] != len(matches):
+        raise InputError(f"{path}: inconsistent matches table ({len(pairs)} pairs, "
+                         f"{len(offsets)} offsets, {len(matches)} matches)")
+    return {(images[a], images[b]): {"matches": matches[offsets[p]:offsets[p + 1]],
+                                     "scores": scores[offsets[p]:offsets[p + 1]],
+                                     "num_putative": int(putative[p]), "config": config[p],
+                                     "tri_angle": float(angle[p])}
+            for p, (a, b) in enumerate(pairs)}
+
+
+def _read_matches_groups(f) -> dict[tuple[str, str], dict]:
+    """The layout of earlier versions (a group ``<name0>/<name1>`` per pair, the values as
+    attributes), which DVC does not re-create when only the format changed: still read."""
+    out = {}
+    for a in f:
+        for b in f[a]:
+            g = f[a][b]
+            out[(a, b)] = {"matches": g["matches"][()], "scores": g["scores"][()],
+                           "num_putative": int(g.attrs["num_putative"]), "config": str(g.attrs["config"]),
+                           "tri_angle": float(g.attrs.get("tri_angle", np.nan))}
     return out
 
 

@@ -77,10 +77,9 @@ def mutual_nearest_neighbours(u0: np.ndarray, u1: np.ndarray, max_ratio: float =
     sim[rows, best] = s1
     d1 = np.sqrt(np.maximum(2.0 - 2.0 * s1, 0.0))
     d2 = np.sqrt(np.maximum(2.0 - 2.0 * s2, 0.0))
-    ok = (d1 < max_distance) & (d1 < max_ratio * d2)
-    if cross_check:
-        ok &= np.argmax(sim, axis=0)[best] == rows
-    idx = np.nonzero(ok)[0]
+    idx = np.nonzero((d1 < max_distance) & (d1 < max_ratio * d2))[0]
+    if cross_check and len(idx):  # only the survivors' columns: a full column argmax costs half the matmul
+        idx = idx[np.argmax(sim[:, best[idx]], axis=0) == idx]
     return np.stack([idx, best[idx]], axis=1)
 
 

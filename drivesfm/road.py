@@ -583,7 +583,14 @@ def plane_samples(camera, R: np.ndarray, centre: np.ndarray, normal: np.ndarray,
 
 def _nearest_per_cell(cell: np.ndarray, rng_m: np.ndarray, *values: np.ndarray) -> tuple:
     """Keep, per cell, the sample with the smallest range (ties: first)."""
-    order = np.lexsort((rng_m, cell))
+    rng_m = np.asarray(rng_m, np.float32)
+    if len(cell) and 0 <= cell.min() and cell.max() < 2 ** 31 and rng_m.min() >= 0:
+        # one stable sort of (cell, range) packed in an int64 (a non-negative float32's bits
+        # sort like its value): the order of np.lexsort((rng_m, cell)), about twice as fast
+        key = (cell.astype(np.int64) << 32) | rng_m.view(np.uint32).astype(np.int64)
+        order = np.argsort(key, kind="stable")
+    else:
+        order = np.lexsort((rng_m, cell))
     first = np.ones(len(order), bool)
     first[1:] = cell[order][1:] != cell[order][:-1]
     pick = order[first]

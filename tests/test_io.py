@@ -54,11 +54,31 @@ def test_matches_round_trip(tmp_path):
                                 "config": "CALIBRATED"},
            ("a.png", "c.png"): {"matches": np.zeros((0, 2), np.int32), "scores": np.zeros(0, np.float32),
                                 "num_putative": 2, "config": "UNDEFINED"}}
-    artifacts.write_matches(tmp_path / "m.h5", res)
+    artifacts.write_matches(tmp_path / "m.h5", dict(reversed(res.items())))
     back = artifacts.read_matches(tmp_path / "m.h5")
     assert set(back) == set(res)
     np.testing.assert_array_equal(back[("a.png", "b.png")]["matches"], res[("a.png", "b.png")]["matches"])
     assert back[("a.png", "c.png")]["num_putative"] == 2
+    assert back[("a.png", "c.png")]["matches"].shape == (0, 2)
+    assert back[("a.png", "b.png")]["config"] == "CALIBRATED"
+    np.testing.assert_array_equal(back[("a.png", "b.png")]["scores"], res[("a.png", "b.png")]["scores"])
+    assert list(back) == sorted(res)  # ordered by (name0, name1), whatever the input order
+
+
+def test_matches_of_the_earlier_group_per_pair_layout_are_still_read(tmp_path):
+    import h5py
+
+    with h5py.File(tmp_path / "old.h5", "w") as f:  # a group per pair, no "format"
+        g = f.create_group("a.png").create_group("b.png")
+        g.create_dataset("matches", data=np.array([[0, 1]], np.int32))
+        g.create_dataset("scores", data=np.array([0.5], np.float32))
+        g.attrs.update({"num_putative": 4, "config": "CALIBRATED", "tri_angle": 2.0})
+    back = artifacts.read_matches(tmp_path / "old.h5")
+    assert list(back) == [("a.png", "b.png")] and back[("a.png", "b.png")]["num_putative"] == 4
+    with h5py.File(tmp_path / "future.h5", "w") as f:
+        f.attrs["format"] = "drivesfm.matches/99"
+    with pytest.raises(InputError, match="future.h5.*drivesfm.matches/99"):
+        artifacts.read_matches(tmp_path / "future.h5")
 
 
 def test_sequence_round_trip(tmp_path):
