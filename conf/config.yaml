@@ -53,4 +53,4 @@ segment:
     min_votes: 2
     min_agreement: 0.5
     pool_radius_px: 40.0
-    track_weight: 0.5
+    track_weight: 0.0

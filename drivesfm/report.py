@@ -352,8 +352,9 @@ def mask_provenance(variants: dict, masks_summary: dict, moving_summary: dict | 
             pol = (f"moving: dynamic-class keypoints kept when their matches with ±{cfg.get('window')} "
                    f"frames agree with the static scene (epipolar ≤ {cfg.get('max_epipolar_px')} px "
                    f"+ {cfg.get('max_epipolar_fraction')} of the motion; inverse depth / ground's at "
-                   f"the contact in {cfg.get('depth_ratio_range')}; votes pooled along tracks with weight "
-                   f"{cfg.get('track_weight', 0.0)})")
+                   f"the contact in {cfg.get('depth_ratio_range')}"
+                   + (f"; votes pooled along tracks with weight {cfg['track_weight']}"
+                      if cfg.get("track_weight") else "") + ")")
             lines.append(f"| {v['label']} | moving | {pol} | {how} |")
         else:
             lines.append(f"| {v['label']} | {kp} | — | — |")

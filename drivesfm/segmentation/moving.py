@@ -88,7 +88,7 @@ default_conf = {
     "min_agreement": 0.5,        # share of agreeing votes that keeps a keypoint
     "pool_radius_px": 40.0,      # keypoints with too few votes pool those of the same mask
                                  # component within this radius (0: no pooling)
-    "track_weight": 0.5,         # share of its track's votes a keypoint adds to its own
+    "track_weight": 0.0,         # share of its track's votes a keypoint adds to its own
                                  # (0: own votes only; 1: every keypoint of a track votes alike)
 }
 
