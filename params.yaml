@@ -165,6 +165,7 @@ refine:
     max_depth: 15.0
     min_points: 30
     min_frames: 5
+    frames_without_plane: true
     max_iterations: 50
     function_tolerance: 1.0e-06
   BA:

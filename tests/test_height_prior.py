@@ -95,3 +95,32 @@ def test_config_errors():
         height_prior.load_conf({"height_sigma": 0})
     with pytest.raises(ConfigError, match="height_loss"):
         height_prior.load_conf({"height_loss": {"name": "cauchy", "params": []}})
+
+
+def test_frames_with_too_few_road_points_for_a_plane_still_hold_the_height(scene, drifted):  # noqa: F811
+    """The first frames see the road only in a strip at the image bottom: too few points for a
+    plane of their own. With ``frames_without_plane`` their few road points still carry the
+    height residual (normal starting at the route's median); without it their scale is free."""
+    from drivesfm.cityscapes import TRAIN_ID
+
+    names = scene["names"]
+    sparse = dict(scene["labels"])
+    for n in names[:8]:
+        lab = sparse[n].copy()
+        h = lab.shape[0]
+        lab[: int(0.93 * h)][lab[: int(0.93 * h)] == TRAIN_ID["road"]] = TRAIN_ID["building"]
+        sparse[n] = lab
+    runs = {}
+    for on in (False, True):
+        rec = copy(drifted)
+        stats = height_prior.height_prior_adjustment(rec, sparse, {"frames_without_plane": on})
+        assert stats["applied"]
+        res = evaluate_trajectory(names, scene["poses"], camera_poses(rec))
+        # position errors of the first frames under the whole route's alignment
+        err = [np.linalg.norm(res["aligned"][n][:3, 3] - scene["poses"][n][:3, 3]) for n in names[:8]]
+        runs[on] = (stats, float(np.sqrt(np.mean(np.square(err)))), res["ate"]["rmse"])
+    (off, first_off, all_off), (on_, first_on, all_on) = runs[False], runs[True]
+    assert on_["num_frames_with_plane"] == off["num_frames_with_plane"] <= len(names) - 8 + 1
+    assert on_["num_frames_with_height_residuals"] > off["num_frames_with_height_residuals"]
+    assert first_on < 0.85 * first_off, (first_on, first_off)  # measured: 0.016 against 0.020 m
+    assert all_on < all_off

@@ -39,8 +39,10 @@ height_prior:               # geometric BA: reprojection + camera height constan
   refine_normals: true      # each frame's road normal (camera coordinates) is a parameter
   normal_sigma_deg: 0.1     # ... held near the route's median normal (the camera's mounting)
   max_depth: 15.0           # road observations farther than this many camera heights are not used
-  min_points: 30            # fewer road observations in a frame: no height residual there
+  min_points: 30            # fewer road observations in a frame: no plane fitted there
   min_frames: 5             # fewer frames with a road plane: no adjustment
+  frames_without_plane: true  # frames with too few road points for a plane still get height
+                            # residuals, their normal starting at the route's median
   max_iterations: 50
   function_tolerance: 1.0e-6
 BA:

@@ -63,8 +63,12 @@ default_conf: dict[str, Any] = {
     "refine_normals": True,     # each frame's road normal is a parameter (else fixed at its first fit)
     "normal_sigma_deg": 0.1,    # prior: each frame's normal stays near the route's median normal (null: no prior)
     "max_depth": 15.0,          # road observations farther than this many camera heights are not used
-    "min_points": 30,           # fewer road observations: the frame has no height residual
+    "min_points": 30,           # fewer road observations: no plane of the frame's own
     "min_frames": 5,            # fewer frames with a road plane: no adjustment
+    # frames with road observations but no plane of their own (fewer than min_points, or the
+    # fit failed) get height residuals too, their normal starting at the route's median
+    # (False: such frames have no height residual)
+    "frames_without_plane": True,
     "max_iterations": 50,
     "function_tolerance": 1.0e-6,
 }
@@ -79,6 +83,7 @@ rules = {
     "max_depth": number(above=0),
     "min_points": integer(min=3),
     "min_frames": integer(min=3),
+    "frames_without_plane": boolean(),
     "max_iterations": integer(min=0),
     "function_tolerance": number(min=0),
 }
@@ -271,22 +276,26 @@ def height_prior_adjustment(rec, labels: Callable[[str], np.ndarray] | Mapping[s
         stats["reason"] = f"{int(with_plane.sum())} frames with a road plane (fewer than {int(c.min_frames)})"
         return stats
     H = float(np.median(heights[with_plane]))
-    # road observations of frames with a plane, in front of the camera and near enough
+    n_mean = np.median(normals[with_plane], axis=0)
+    n_mean /= np.linalg.norm(n_mean)
+    used = with_plane.copy()  # frames with height residuals
+    if c.frames_without_plane:
+        used |= np.bincount(pb.obs_img[road_obs], minlength=n_img) > 0
+    # road observations of the used frames, in front of the camera and near enough
     depth = Xc[:, 2]
-    keep = with_plane[pb.obs_img[road_obs]] & (depth > 0) & (depth <= float(c.max_depth) * H)
+    keep = used[pb.obs_img[road_obs]] & (depth > 0) & (depth <= float(c.max_depth) * H)
     h_img, h_pt = pb.obs_img[road_obs][keep], pb.obs_pt[road_obs][keep]
     stats.update({"height": H, "num_height_residuals": int(len(h_img)),
+                  "num_frames_with_height_residuals": int(used.sum()),
                   "height_spread_before": _relative_spread(heights)})
 
     residuals = _Residuals(pb, h_img, h_pt, H, c)
-    layout = _layout(n_img, pb.obs_img, h_img, with_plane, bool(c.refine_normals))
+    layout = _layout(n_img, pb.obs_img, h_img, used, bool(c.refine_normals))
     obs = SimpleNamespace(pt=np.concatenate([pb.obs_pt, h_pt]))
     solver = _SchurSolver(obs, layout, len(pb.point_ids))
-    N = np.where(with_plane[:, None], normals, np.array([[0.0, -1.0, 0.0]]))
+    N = np.where(with_plane[:, None], normals, n_mean if c.frames_without_plane else np.array([[0.0, -1.0, 0.0]]))
     R, cc, X = pb.R.copy(), pb.c.copy(), pb.X.copy()
     err0 = _reprojection(pb, R, cc, X)
-    n_mean = np.median(normals[with_plane], axis=0)
-    n_mean /= np.linalg.norm(n_mean)
     w_n = 0.0 if (c.normal_sigma_deg is None or not c.refine_normals) else float(np.radians(c.normal_sigma_deg)) ** -2
     rows_n = np.flatnonzero(layout.normal_idx[:, 0] >= 0)
 
