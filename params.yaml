@@ -75,6 +75,10 @@ mapper:
   max_num_models: 50
   ba_local_num_images: 6
   ba_global_max_num_iterations: 50
+  ba_global_frames_ratio: 1.1
+  ba_global_points_ratio: 1.1
+  ba_global_max_refinements: 5
+  ba_global_function_tolerance: 1.0e-06
   ba_local_max_num_iterations: 25
   refine_intrinsics: false
   num_threads: 1
@@ -166,7 +170,7 @@ refine:
     min_points: 30
     min_frames: 5
     frames_without_plane: true
-    max_iterations: 50
+    max_iterations: 30
     function_tolerance: 1.0e-06
   BA:
     apply: true

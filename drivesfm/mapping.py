@@ -41,6 +41,15 @@ default_conf = {
     "max_num_models": 50,
     "ba_local_num_images": 6,
     "ba_global_max_num_iterations": 50,
+    # a global BA when the model has grown by these ratios since the last one (COLMAP's
+    # rule; mapper.sequential.global_ba_every replaces it), each up to max_refinements
+    # rounds of BA, retriangulation and filtering
+    "ba_global_frames_ratio": 1.1,
+    "ba_global_points_ratio": 1.1,
+    "ba_global_max_refinements": 5,
+    # Ceres' function tolerance: a global BA stops when an iteration gains less than this
+    # fraction of the cost (COLMAP's 0 runs every one of its max_num_iterations)
+    "ba_global_function_tolerance": 1.0e-6,
     "ba_local_max_num_iterations": 25,
     "refine_intrinsics": False,
     # One thread: with two, COLMAP's mapper gave different models on repeated runs
@@ -69,6 +78,10 @@ rules = {
     "max_num_models": integer(min=1),
     "ba_local_num_images": integer(min=2),
     "ba_global_max_num_iterations": integer(min=0),
+    "ba_global_frames_ratio": number(above=1),
+    "ba_global_points_ratio": number(above=1),
+    "ba_global_max_refinements": integer(min=1),
+    "ba_global_function_tolerance": number(min=0),
     "ba_local_max_num_iterations": integer(min=0),
     "num_threads": integer(min=-1),
 }
@@ -126,6 +139,10 @@ def pipeline_options(conf, seed: int):
     opts.ba_refine_principal_point = bool(conf.refine_intrinsics)
     opts.ba_refine_extra_params = False
     opts.ba_global_max_num_iterations = int(conf.ba_global_max_num_iterations)
+    opts.ba_global_frames_ratio = float(conf.ba_global_frames_ratio)
+    opts.ba_global_points_ratio = float(conf.ba_global_points_ratio)
+    opts.ba_global_max_refinements = int(conf.ba_global_max_refinements)
+    opts.ba_global_function_tolerance = float(conf.ba_global_function_tolerance)
     opts.ba_local_max_num_iterations = int(conf.ba_local_max_num_iterations)
     m = opts.mapper
     m.init_max_forward_motion = float(conf.init_max_forward_motion)

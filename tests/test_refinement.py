@@ -291,3 +291,57 @@ def test_off_changes_nothing(scene):
     out, stats = refinement.refine_keypoints(images, true, all_pairs(names, 10), None, conf)
     assert stats == {"applied": False}
     assert all(np.array_equal(out[n], true[n]) for n in names)
+
+
+@pytest.mark.parametrize("shared_focal", [False, True])
+def test_schur_solver_matches_a_dense_solve(shared_focal):
+    """The pairwise Schur complement gives the step of the full damped system, solved densely.
+
+    Observations mix free, fixed (the dummy index) and shared (SIMPLE_PINHOLE's one focal
+    length for fx and fy) camera parameters, as the two BAs' layouts do.
+    """
+    from types import SimpleNamespace
+
+    from drivesfm.refinement.bundle_adjustment import _SchurSolver
+
+    rng = np.random.default_rng(3)
+    n_img, n_pts, nc = 12, 60, 8
+    img, pt = [], []
+    for p in range(n_pts):   # tracks of 1 to 6 consecutive frames
+        s, m = rng.integers(0, n_img - 1), rng.integers(1, 7)
+        frames = range(s, min(n_img, s + m))
+        img += list(frames)
+        pt += [p] * len(frames)
+    img, pt = np.array(img), np.array(pt)
+    nr = 6 * (n_img - 1) + 2
+    pose = np.arange(n_img * 6).reshape(n_img, 6) - 6
+    pose[0] = -1
+    extra = np.full((len(img), 2), -1)
+    extra[img % 3 == 0] = [nr - 2, nr - 2 if shared_focal else nr - 1]
+    ridx = np.c_[pose[img], extra]
+    ridx = np.where(ridx >= 0, ridx, nr)
+    m = len(pt)
+    huv = rng.normal(size=(m, 2, 2))
+    huv = huv @ huv.transpose(0, 2, 1) + 0.1 * np.eye(2)
+    guv, a_r, a_x = rng.normal(size=(m, 2)), rng.normal(size=(m, 2, nc)), rng.normal(size=(m, 2, 3))
+    solver = _SchurSolver(SimpleNamespace(pt=pt), SimpleNamespace(ridx=ridx, nr=nr), n_pts)
+    lam = 1e-2
+    dr, dx = solver.solve(*solver.normal_equations(huv, guv, a_r, a_x), lam)
+
+    # the full Jacobian of the image-space model: columns [camera params, dummy, points]
+    size = nr + 1 + 3 * n_pts
+    J = np.zeros((2 * m, size))
+    for k in range(m):
+        for c in range(nc):
+            J[2 * k:2 * k + 2, ridx[k, c]] += a_r[k, :, c]
+        J[2 * k:2 * k + 2, nr + 1 + 3 * pt[k]:nr + 4 + 3 * pt[k]] = a_x[k]
+    Hb = np.zeros((2 * m, 2 * m))
+    for k in range(m):
+        Hb[2 * k:2 * k + 2, 2 * k:2 * k + 2] = huv[k]
+    H, g = J.T @ Hb @ J, J.T @ guv.ravel()
+    keep = np.r_[np.arange(nr), np.arange(nr + 1, size)]
+    H, g = H[np.ix_(keep, keep)], g[keep]
+    H = H + lam * np.diag(np.clip(np.diag(H), 1e-6, None))   # LM damping of the solver
+    step = np.linalg.solve(H, -g)
+    np.testing.assert_allclose(dr, step[:nr], rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(dx.ravel(), step[nr:], rtol=1e-8, atol=1e-10)

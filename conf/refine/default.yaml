@@ -43,7 +43,7 @@ height_prior:               # geometric BA: reprojection + camera height constan
   min_frames: 5             # fewer frames with a road plane: no adjustment
   frames_without_plane: true  # frames with too few road points for a plane still get height
                             # residuals, their normal starting at the route's median
-  max_iterations: 50
+  max_iterations: 30        # most runs converge in 24-35; the tail beyond 30 moved ATE < 0.6 mm
   function_tolerance: 1.0e-6
 BA:
   apply: true

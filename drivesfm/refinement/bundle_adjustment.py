@@ -382,30 +382,46 @@ class _Residuals:
 class _SchurSolver:
     """Normal equations and damped steps, with the Schur complement on the points (3x3 blocks).
 
-    The coupling block W (nr x 3P) has a fixed sparsity pattern: its CSR structure is
-    built once, then only its values are refilled.
+    The reduced camera system is ``S - W V^-1 W^T``. Its second term is summed over the
+    pairs of observations of one point: observations a and b of point p add
+    ``W_a V_p^-1 W_b^T`` at the parameter rows of a and the columns of b. The pairs,
+    keyed by which parameter rows their two observations have, are found once with a
+    sparse 0/1 matrix that sums each key's products; a solve forms the small products in
+    batches and multiplies (about 4x faster than the sparse product ``Y W^T``, whose
+    symbolic phase alone cost as much as its numeric one).
     """
 
-    def __init__(self, obs: _Observations, layout: _Layout, n_pts: int):
-        self.op, self.ridx, self.nr, self.n_pts = obs.pt, layout.ridx, layout.nr, n_pts
-        n_obs, nc = layout.ridx.shape
-        w_rows = np.broadcast_to(layout.ridx[:, :, None], (n_obs, nc, 3)).ravel()
-        w_cols = np.broadcast_to((3 * obs.pt[:, None] + np.arange(3))[:, None, :], (n_obs, nc, 3)).ravel()
-        self.w_keep = np.flatnonzero(w_rows < self.nr)
-        if self.nr:
-            import scipy.sparse as sp
+    _BATCH = 1 << 15   # pairs per batch: bounds the memory of the (nc x nc) products
 
-            # duplicates (SIMPLE_PINHOLE's shared focal) are summed by csr construction: map
-            # every kept value to its slot in the canonical CSR data array
-            pat = sp.csr_matrix((np.arange(1, len(self.w_keep) + 1, dtype=np.float64),
-                                 (w_rows[self.w_keep], w_cols[self.w_keep])), shape=(self.nr, 3 * n_pts))
-            pat.sum_duplicates()
-            key = w_rows[self.w_keep].astype(np.int64) * (3 * n_pts) + w_cols[self.w_keep]
-            csr_key = np.repeat(np.arange(self.nr), np.diff(pat.indptr)).astype(np.int64) * (3 * n_pts) \
-                + pat.indices
-            self.slot = np.searchsorted(csr_key, key)
-            self.nnz = len(csr_key)
-            self.pat = pat
+    def __init__(self, obs: _Observations, layout: _Layout, n_pts: int):
+        import scipy.sparse as sp
+
+        self.op, self.ridx, self.nr, self.n_pts = obs.pt, layout.ridx, layout.nr, n_pts
+        n_obs = len(self.op)
+        size = self.nr + 1
+        rows, grp = np.unique(self.ridx, axis=0, return_inverse=True)
+        grp = grp.ravel().astype(np.int64)
+        # every pair a < b (in point order) of observations of the same point
+        order = np.argsort(self.op, kind="stable")
+        counts = np.bincount(self.op, minlength=n_pts)
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        pos = np.arange(n_obs)
+        later = first + counts[self.op[order]] - pos - 1
+        a = np.repeat(pos, later)
+        b = a + 1 + np.arange(len(a)) - np.repeat(np.cumsum(later) - later, later)
+        self.point_order, self.pa, self.pb = order, a, b   # pairs index the point-ordered observations
+        keys, key_of_pair = np.unique(grp[order[a]] * len(rows) + grp[order[b]], return_inverse=True)
+        key_of_pair = key_of_pair.ravel()
+        self.batches = [(lo, min(lo + self._BATCH, len(a)),
+                         sp.csr_matrix((np.ones(min(self._BATCH, len(a) - lo)),
+                                        (key_of_pair[lo:lo + self._BATCH], np.arange(min(self._BATCH, len(a) - lo)))),
+                                       shape=(len(keys), min(self._BATCH, len(a) - lo))))
+                        for lo in range(0, len(a), self._BATCH)]
+        ga, gb = keys // len(rows), keys % len(rows)
+        self.pair_slots = (rows[ga][:, :, None] * size + rows[gb][:, None, :]).ravel()
+        # each observation with itself, summed per row group
+        self.diag_sum = sp.csr_matrix((np.ones(n_obs), (grp, pos)), shape=(len(rows), n_obs))
+        self.diag_slots = (rows[:, :, None] * size + rows[:, None, :]).ravel()
 
     def normal_equations(self, huv, guv, a_r, a_x):
         op, ridx, nr, n_pts = self.op, self.ridx, self.nr, self.n_pts
@@ -425,30 +441,44 @@ class _SchurSolver:
         g_x = np.stack([np.bincount(op, weights=gx[:, a], minlength=n_pts) for a in range(3)], 1)
         return S[:nr, :nr], g_r[:nr], V, g_x, hrx
 
-    def _coupling(self, vals):
-        import scipy.sparse as sp
-
-        data = np.bincount(self.slot, weights=vals.ravel()[self.w_keep], minlength=self.nnz)
-        return sp.csr_matrix((data, self.pat.indices, self.pat.indptr), shape=(self.nr, 3 * self.n_pts))
+    def reduced_coupling(self, hrx, Y):
+        """``W V^-1 W^T`` (nr x nr) from ``hrx`` = W's blocks and ``Y`` = ``hrx @ V^-1`` per observation."""
+        size = self.nr + 1
+        nc = hrx.shape[1]
+        ht = np.ascontiguousarray(hrx.transpose(0, 2, 1))
+        y_p, ht_p = Y[self.point_order], ht[self.point_order]   # a point's observations adjacent
+        acc = np.zeros((len(self.pair_slots) // (nc * nc), nc * nc))
+        prod = np.empty((min(self._BATCH, len(self.pa)), nc, nc))
+        for lo, hi, key_sum in self.batches:   # a preallocated product: allocation cost as much
+            k = hi - lo
+            np.matmul(y_p[self.pa[lo:hi]], ht_p[self.pb[lo:hi]], out=prod[:k])
+            acc += key_sum @ prod[:k].reshape(k, nc * nc)
+        off = np.bincount(self.pair_slots, weights=acc.ravel(), minlength=size * size).reshape(size, size)
+        own = self.diag_sum @ (Y @ ht).reshape(len(Y), nc * nc)
+        diag = np.bincount(self.diag_slots, weights=own.ravel(), minlength=size * size).reshape(size, size)
+        return (off + off.T + diag)[:self.nr, :self.nr]
 
     def solve(self, S, g_r, V, g_x, hrx, lam):
         """Camera step ``dr`` and point step ``dx`` of the damped system (Schur complement)."""
-        op, nr, n_pts = self.op, self.nr, self.n_pts
+        op, ridx, nr, n_pts = self.op, self.ridx, self.nr, self.n_pts
         dV = np.clip(np.einsum("pii->pi", V), 1e-6, 1e32)
         Vinv = np.linalg.inv(V + lam * dV[:, :, None] * np.eye(3))
         if nr:
             import scipy.linalg
 
             dS = np.clip(np.diag(S), 1e-6, 1e32)
-            W = self._coupling(hrx)
-            Ysp = self._coupling(hrx @ Vinv[op])
-            Sch = S + np.diag(lam * dS) - (Ysp @ W.T).toarray()
-            rhs = -(g_r - Ysp @ g_x.ravel())
+            Y = hrx @ Vinv[op]                                   # (M,nc,3)
+            Sch = S + np.diag(lam * dS) - self.reduced_coupling(hrx, Y)
+            y = (Y @ g_x[op][:, :, None])[..., 0]
+            rhs = -(g_r - np.bincount(ridx.ravel(), weights=y.ravel(), minlength=nr + 1)[:nr])
             try:
-                dr = scipy.linalg.solve(Sch, rhs, assume_a="sym")
+                dr = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Sch, lower=True, check_finite=False),
+                                            rhs, check_finite=False)
             except (np.linalg.LinAlgError, ValueError):
                 dr = np.linalg.lstsq(Sch, rhs, rcond=None)[0]
-            wt = (W.T @ dr).reshape(n_pts, 3)
+            full = np.concatenate([dr, [0.0]])
+            w = (hrx.transpose(0, 2, 1) @ full[ridx][:, :, None])[..., 0]      # (M,3)
+            wt = np.stack([np.bincount(op, weights=w[:, k], minlength=n_pts) for k in range(3)], 1)
         else:
             dr = np.zeros(0)
             wt = np.zeros((n_pts, 3))
