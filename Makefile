@@ -15,6 +15,9 @@ $(BIN)/.installed: requirements.txt
 setup: $(BIN)/.installed  ## create .venv with the pinned dependencies
 
 repro: setup  ## run the whole ablation on the embedded synthetic sequence
+	@# byte-compile the project's code once: each of the 34 stages is a new Python process,
+	@# and where PYTHONDONTWRITEBYTECODE is set each would compile it again (0.3-0.4 s a stage)
+	$(BIN)/python -m compileall -q drivesfm stages
 	dvc repro
 
 test: setup  ## the test suite CI runs (slow tests excluded), one file per worker on 2 processes

@@ -130,10 +130,10 @@ class RayCaster:
                 t, f = _ellipsoid(o, lx, ly, lz, h)
             zb = depth[y0:y1, x0:x1]
             upd = t < zb
-            if upd.any():
-                zb[upd] = t[upd]
-                pid[y0:y1, x0:x1][upd] = p
-                face[y0:y1, x0:x1][upd] = f[upd] if f is not None else 0
+            if upd.any():   # masked copies: one pass each, no gathered temporaries
+                np.copyto(zb, t, where=upd)
+                np.copyto(pid[y0:y1, x0:x1], p, where=upd)
+                np.copyto(face[y0:y1, x0:x1], f if f is not None else 0, where=upd)
         return Hits(depth, pid, face, D, C)
 
 
