@@ -78,7 +78,7 @@ mapper:
   ba_global_frames_ratio: 1.1
   ba_global_points_ratio: 1.1
   ba_global_max_refinements: 5
-  ba_global_function_tolerance: 1.0e-06
+  ba_global_function_tolerance: 0.0
   ba_local_max_num_iterations: 25
   refine_intrinsics: false
   num_threads: 1

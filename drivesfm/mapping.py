@@ -48,8 +48,9 @@ default_conf = {
     "ba_global_points_ratio": 1.1,
     "ba_global_max_refinements": 5,
     # Ceres' function tolerance: a global BA stops when an iteration gains less than this
-    # fraction of the cost (COLMAP's 0 runs every one of its max_num_iterations)
-    "ba_global_function_tolerance": 1.0e-6,
+    # fraction of the cost (COLMAP's 0 runs every one of its max_num_iterations; 1e-6 was
+    # 40 % faster but cost the 411-frame route's masked variants 18-35 %, docs/architecture.md)
+    "ba_global_function_tolerance": 0.0,
     "ba_local_max_num_iterations": 25,
     "refine_intrinsics": False,
     # One thread: with two, COLMAP's mapper gave different models on repeated runs

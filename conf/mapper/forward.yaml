@@ -15,7 +15,7 @@ ba_global_max_num_iterations: 50
 ba_global_frames_ratio: 1.1     # a global BA when the model grew by this ratio in frames
 ba_global_points_ratio: 1.1     # ... or in points since the last one (COLMAP's rule)
 ba_global_max_refinements: 5    # rounds of BA, retriangulation and filtering per global BA
-ba_global_function_tolerance: 1.0e-6  # a global BA stops when an iteration gains less (COLMAP: 0)
+ba_global_function_tolerance: 0.0    # a global BA stops when an iteration gains less (0: COLMAP's)
 ba_local_max_num_iterations: 25
 refine_intrinsics: false
 num_threads: 1  # 2 threads make COLMAP's mapper non-deterministic (docs/architecture.md)
