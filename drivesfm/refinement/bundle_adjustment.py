@@ -387,8 +387,8 @@ class _SchurSolver:
     ``W_a V_p^-1 W_b^T`` at the parameter rows of a and the columns of b. The pairs,
     keyed by which parameter rows their two observations have, are found once with a
     sparse 0/1 matrix that sums each key's products; a solve forms the small products in
-    batches and multiplies (about 4x faster than the sparse product ``Y W^T``, whose
-    symbolic phase alone cost as much as its numeric one).
+    batches and multiplies (one solve of the default's height prior 0.45 -> 0.30 s against
+    the sparse product ``Y W^T``, whose symbolic phase alone cost as much as its numeric one).
     """
 
     _BATCH = 1 << 15   # pairs per batch: bounds the memory of the (nc x nc) products
@@ -412,11 +412,11 @@ class _SchurSolver:
         self.point_order, self.pa, self.pb = order, a, b   # pairs index the point-ordered observations
         keys, key_of_pair = np.unique(grp[order[a]] * len(rows) + grp[order[b]], return_inverse=True)
         key_of_pair = key_of_pair.ravel()
-        self.batches = [(lo, min(lo + self._BATCH, len(a)),
-                         sp.csr_matrix((np.ones(min(self._BATCH, len(a) - lo)),
-                                        (key_of_pair[lo:lo + self._BATCH], np.arange(min(self._BATCH, len(a) - lo)))),
-                                       shape=(len(keys), min(self._BATCH, len(a) - lo))))
-                        for lo in range(0, len(a), self._BATCH)]
+        self.batches = []   # (first pair, end, the batch's key-summing matrix)
+        for lo in range(0, len(a), self._BATCH):
+            k = key_of_pair[lo:lo + self._BATCH]
+            self.batches.append((lo, lo + len(k), sp.csr_matrix(
+                (np.ones(len(k)), (k, np.arange(len(k)))), shape=(len(keys), len(k)))))
         ga, gb = keys // len(rows), keys % len(rows)
         self.pair_slots = (rows[ga][:, :, None] * size + rows[gb][:, None, :]).ravel()
         # each observation with itself, summed per row group
