@@ -3,7 +3,8 @@
 Checks the report and metrics of `dvc repro`; that cached outputs are
 deterministic, so forcing a stage leaves everything downstream up to date; that
 `dvc exp run` re-runs only what a changed param reaches (a road setting, run; the
-window and a BA setting, checked by `dvc status` and a dry run) and that switching the executor re-runs nothing; that `dvc plots show`
+window and a BA setting, checked by `dvc status` and a dry run), that switching the executor
+or byte-compiling the code re-runs nothing; that `dvc plots show`
 renders the declared plots; that bad params fail
 at the door; that SIGTERM (or SIGKILL) leaves no temporary output behind; that
 degenerate runs (one frame, nothing registered, no ground truth) report instead
@@ -249,6 +250,24 @@ def test_switching_the_executor_reruns_nothing(workspace):
     assert yaml.safe_load((workspace / "params.yaml").read_text())["executor"]["backend"] == "dask"
     assert "up to date" in dvc("status", cwd=workspace).stdout
     restore(workspace)
+
+
+def test_bytecode_changes_no_stage(workspace):
+    """`make repro` byte-compiles the code and Python writes bytecode wherever it may: the
+    stages' code directories must hash the same with or without `__pycache__` (`.dvcignore`)."""
+    def drop_bytecode():
+        for root in ("drivesfm", "stages"):
+            for cache in (workspace / root).rglob("__pycache__"):
+                shutil.rmtree(cache)
+
+    try:
+        drop_bytecode()
+        assert "up to date" in dvc("status", cwd=workspace).stdout
+        sh([sys.executable, "-m", "compileall", "-q", "drivesfm", "stages"], workspace)
+        assert any((workspace / "drivesfm").rglob("*.pyc"))
+        assert "up to date" in dvc("status", cwd=workspace).stdout
+    finally:
+        drop_bytecode()
 
 
 def test_plots_show_renders_every_variants_plots(workspace):
