@@ -257,7 +257,7 @@ def test_bytecode_changes_no_stage(workspace):
     stages' code directories must hash the same with or without `__pycache__` (`.dvcignore`)."""
     def drop_bytecode():
         for root in ("drivesfm", "stages"):
-            for cache in (workspace / root).rglob("__pycache__"):
+            for cache in list((workspace / root).rglob("__pycache__")):  # not while walking
                 shutil.rmtree(cache)
 
     try:
