@@ -22,6 +22,27 @@ stages:
       - timings/download.json:
           cache: false
 
+  # Which network `segment` runs: fetched into the user cache and converted on first use,
+  # its sha256 recorded. Cheap; re-run when a variant changes, it gives the same record
+  # unless the masks are needed or not needed any more, so `segment` stays up to date.
+  segment_model:
+    cmd: python -m stages.segment_model
+    deps:
+      - stages/segment_model.py
+      - drivesfm/segmentation
+      - drivesfm/cityscapes.py
+      - drivesfm/datasets/download.py
+    params:
+      - segment.backend
+      - segment.network
+      - segment.onnx
+      - variants
+    outs:
+      - data/segment_model.json
+    metrics:
+      - timings/segment_model.json:
+          cache: false
+
   segment:
     cmd: python -m stages.segment
     deps:
@@ -29,6 +50,7 @@ stages:
       - drivesfm/segmentation
       - drivesfm/cityscapes.py
       - data/sequence
+      - data/segment_model.json
     params:  # all of `segment` but `segment.moving` (read by moving_keypoints)
       - segment.backend
       - segment.classes

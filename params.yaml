@@ -1,5 +1,6 @@
 segment:
   backend: labels
+  network: needed
   classes:
   - person
   - rider

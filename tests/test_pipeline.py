@@ -390,6 +390,9 @@ def test_changing_the_window_reruns_only_the_windowed_variants(workspace):
         assert params["variants"]["temporal"]["pairs"]["k"] == 3
         assert params["variants"]["baseline"]["pairs"]["k"] is None
         variants = ("temporal", "semantic", "moving")
+        # segment_model reads the variants (do any use the masks?); its record is unchanged
+        assert "segment_model" in set(json.loads(dvc("status", "--json", cwd=workspace).stdout))
+        dvc("repro", "--single-item", "segment_model", cwd=workspace)
         changed = set(json.loads(dvc("status", "--json", cwd=workspace).stdout))
         # the report reads every variant's pairing (its table names the K)
         assert changed == {f"{s}@{v}" for s in ("pair", "match") for v in variants} | {"report"}, changed

@@ -332,7 +332,8 @@ def test_default_conf_keys():
         "path", "sha256", "input_name", "input_size", "size_multiple", "color", "scale", "mean",
         "std", "output", "output_name", "label_set", "num_classes", "fuse_argmax", "num_threads",
         "providers", "graph_optimization", "fake_quant", "quantize", "calibration_frames", "input_scale", "calibration_scale",
-        "sink_upsampling", "conv_transpose_as_conv", "allow_spinning"}
+        "sink_upsampling", "conv_transpose_as_conv", "allow_spinning", "source"}
+    assert default_conf["source"] is None  # a local path unless a preset names its publisher
     assert default_conf["num_threads"] == 2 and default_conf["providers"] == "cpu"
     assert default_conf["fake_quant"] == "keep" and default_conf["quantize"] is None
 
@@ -523,7 +524,8 @@ def test_espnetv2_yaml_matches_shared_checksum():
     if not sums.is_file():
         pytest.skip(f"{sums} not present")
     table = dict(reversed(line.split()) for line in sums.read_text().splitlines() if line.strip())
-    assert cfg.onnx.sha256 == table[Path(cfg.onnx.path).name]
+    assert cfg.onnx.path is None and cfg.onnx.source is None  # no publisher's ONNX file to fetch
+    assert cfg.onnx.sha256 == table[ESPNET.name]
 
 
 @pytest.mark.skipif(not (ESPNET.is_file() and FRAME.is_file()),
@@ -533,8 +535,8 @@ def test_espnetv2_masks_parked_car(monkeypatch):
 
     from drivesfm.io import read_image
 
-    monkeypatch.chdir(REPO)  # the config's path is relative to the repository root
     cfg = OmegaConf.load(REPO / "conf" / "segment" / "espnetv2.yaml")
+    cfg.onnx.path = str(ESPNET)  # the preset names no file: the user gives theirs
     seg = OnnxSegmenter(cfg.onnx)
     image = read_image(FRAME, grayscale=True)
     assert image.shape == (370, 1226)
@@ -636,11 +638,11 @@ def test_penet_yaml_matches_shared_checksum():
 
     cfg = OmegaConf.load(REPO / "conf" / "segment" / "penet.yaml")
     assert cfg.backend == "onnx" and set(cfg.onnx) == set(default_conf)
-    sums = SHARED / "models" / "SHA256SUMS"
-    if not sums.is_file():
-        pytest.skip(f"{sums} not present")
-    table = dict(reversed(line.split()) for line in sums.read_text().splitlines() if line.strip())
-    assert cfg.onnx.sha256 == table[Path(cfg.onnx.path).name]
+    assert cfg.onnx.path is None and cfg.onnx.source.format == "qonnx"  # the publisher's file
+    upstream = SHARED / "models" / "upstream" / "p-enet_cityscapes.onnx"
+    if not upstream.is_file():
+        pytest.skip(f"{upstream} not present")
+    assert cfg.onnx.source.sha256 == hashlib.sha256(upstream.read_bytes()).hexdigest()
 
 
 def test_mask_boxes_are_well_formed_and_fit_the_shared_frames():
@@ -676,8 +678,8 @@ def test_penet_preset_masks_cars_not_trees(monkeypatch):
     from drivesfm.io import read_image
     from drivesfm.segmentation import FrameSegmenter
 
-    monkeypatch.chdir(REPO)
     cfg = OmegaConf.to_container(OmegaConf.load(REPO / "conf" / "segment" / "penet.yaml"))
+    cfg["onnx"].update(path=str(PENET), source=None)  # the reference conversion, no download
     doc = json.loads(BOXES.read_text())
     frames = [f for f in doc["frames"] if f["frame"].endswith(("06/image_0/000025.png", "07/image_0/000150.png"))]
     images = [read_image(SHARED / "data" / f["frame"], grayscale=True) for f in frames]

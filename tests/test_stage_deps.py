@@ -23,11 +23,19 @@ INFRASTRUCTURE = {
     "drivesfm/progress.py", "drivesfm/sequence.py",
 }
 SEGMENTATION_PACKAGE = {"drivesfm/segmentation/__init__.py", "drivesfm/segmentation/graph.py",
-                        "drivesfm/segmentation/onnx_model.py", "drivesfm/segmentation/temporal.py"}
+                        "drivesfm/segmentation/onnx_model.py", "drivesfm/segmentation/temporal.py",
+                        "drivesfm/segmentation/model_source.py", "drivesfm/segmentation/qonnx.py",
+                        # model_source fetches with it: the downloaded file's sha256 is checked
+                        "drivesfm/datasets/download.py"}
 #: stage -> modules it imports without their code deciding its outputs.
 INCIDENTAL = {
     # the segmentation package imports its `moving` policy, which imports these
-    "segment": {"drivesfm/features.py", "drivesfm/matching.py"},
+    "segment": {"drivesfm/features.py", "drivesfm/matching.py",
+                # model_source imports the downloader; segment only finds the cached model
+                # (offline) and checks it against data/segment_model.json, its declared dep
+                "drivesfm/datasets/download.py"},
+    # it reads the segment config through the package, which imports its `moving` policy
+    "segment_model": {"drivesfm/features.py", "drivesfm/matching.py"},
     # `from drivesfm.segmentation import moving` runs the package's __init__
     "moving_keypoints": SEGMENTATION_PACKAGE,
     # pairs.py validates the revisit keys of a variant's pairs config

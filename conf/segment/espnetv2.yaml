@@ -1,7 +1,10 @@
 # Semantic masking with ESPNetv2 (Mehta et al., CVPR 2019) trained on Cityscapes,
-# exported to ONNX at a KITTI-shaped fixed input (1216x352). See docs/segmentation.md
-# and ../shared/models/README.md. The path is relative to the repository root.
+# exported to ONNX at a KITTI-shaped fixed input (1216x352). Its publisher (the EdgeNets
+# model zoo) ships PyTorch checkpoints, not ONNX, so there is no source to fetch: give the
+# exported file with -S segment.onnx.path=... (relative to the repository root) and its
+# sha256. See docs/segmentation.md.
 backend: onnx            # labels | onnx
+network: needed          # needed: only when a variant uses the masks | always: also for the road labels
 classes: [person, rider, car, truck, bus, train, motorcycle, bicycle]
 dilation: 3
 threshold: null          # null: argmax label; p in (0, 1): dynamic where P(dynamic classes) >= p
@@ -12,8 +15,9 @@ temporal:
   min_fraction: 0.5
   flow_preset: fast
 onnx:
-  path: ../shared/models/espnetv2_s2.0_city1024x512w_1216x352.onnx
-  sha256: 3e6985cd39aaad5740da8be7820edfc60f15904358be8ca2173f5b867ecad478
+  path: null               # required: the exported espnetv2_s2.0_city1024x512w_1216x352.onnx
+  sha256: 3e6985cd39aaad5740da8be7820edfc60f15904358be8ca2173f5b867ecad478  # of that export
+  source: null
   input_name: image
   input_size: [1216, 352]  # [W, H]; the model's fixed input
   size_multiple: 1

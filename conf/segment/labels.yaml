@@ -1,5 +1,6 @@
 # Dynamic-object masks from the dataset's own per-pixel labels (Cityscapes trainIds).
 backend: labels
+network: needed   # onnx backend only (labels need no network)
 classes: [person, rider, car, truck, bus, train, motorcycle, bicycle]
 dilation: 3
 threshold: null   # probability threshold: onnx backend only

@@ -1,8 +1,13 @@
 # Semantic masking with P-ENet (ENet with 4/8-bit quantisation-aware training) trained on
 # Cityscapes; far fewer false positives than ESPNetv2 on grayscale KITTI frames.
-# See docs/segmentation.md (section P-ENet) and ../shared/models/README.md; the settings
-# below were chosen with benchmarks/mask_quality.py. The path is relative to the repository root.
+# The weights are the publisher's QONNX file (hleblevec/P-ENet, pinned to a commit): the
+# segment_model stage downloads it once into the user cache ($XDG_CACHE_HOME/drivesfm/models,
+# or $DRIVESFM_MODEL_CACHE), checks its sha256 and converts it to standard ONNX operators with
+# dynamic H and W; `onnx.path` (a local standard-ONNX file) wins when set. See
+# docs/segmentation.md (sections P-ENet and "Where the model comes from"); the settings below
+# were chosen with benchmarks/mask_quality.py.
 backend: onnx            # labels | onnx
+network: needed          # needed: only when a variant uses the masks | always: also for the road labels
 classes: [person, rider, car, truck, bus, train, motorcycle, bicycle]
 dilation: 3
 threshold: null          # null: argmax label; p in (0, 1): dynamic where P(dynamic classes) >= p
@@ -13,8 +18,12 @@ temporal:
   min_fraction: 0.5
   flow_preset: fast
 onnx:
-  path: ../shared/models/penet_cityscapes_plain_dynHW.onnx
-  sha256: ec93d381edd6ab2a3ba6ed6af4bffd387d2885c61f12aba7f4ed06bd174cff16
+  path: null               # a local standard-ONNX file instead of the source (relative to the repository root)
+  sha256: null             # of the file at `path` (the source's converted file is checked against the cache's record)
+  source:
+    url: https://raw.githubusercontent.com/hleblevec/P-ENet/5a1b61632dae281f8297115181b4ab997e47039e/hardware/models/p-enet_cityscapes.onnx
+    sha256: 01362c296f53419455edf7a0387619427b10419ac096125245da91fd983150bd
+    format: qonnx          # 203 Brevitas Quant nodes, fixed 1x3x512x256 input: converted on first use
   input_name: image
   input_size: null         # [W, H], multiples of 8; null = the image rounded to multiples of 8
   size_multiple: 8         # dynamic H and W must be multiples of 8

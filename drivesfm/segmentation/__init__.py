@@ -40,6 +40,9 @@ default_conf = {
     "threshold": None,
     "temporal": dict(temporal.default_conf),  # temporal consistency, off by default (window 0)
     "onnx": None,  # model description, see onnx_model.default_conf
+    # onnx: needed = the network labels the frames only when a variant uses the masks
+    # (keypoints static or moving); always = also for the road labels alone (see network_needed)
+    "network": "needed",
     "moving": dict(moving.default_conf),  # policy `moving` (stage moving_keypoints), see moving.py
 }
 rules = {
@@ -47,8 +50,12 @@ rules = {
     "classes": class_names(),
     "dilation": integer(min=0),
     "threshold": optional(number(above=0, max=1)),
-    "onnx": Section(onnx_model.default_conf),
+    "onnx": Section(onnx_model.default_conf, onnx_model.rules),
+    "network": choice("needed", "always"),
 }
+
+#: Keypoint sets made from the masks (drivesfm.variants): a variant with one needs the network.
+MASKED_KEYPOINTS = ("static", "moving")
 
 
 def load_conf(conf=None, where: str = "segment"):
@@ -62,6 +69,24 @@ def load_conf(conf=None, where: str = "segment"):
     temporal.load_conf(c.temporal)
     moving.load_conf(c.moving)
     return c
+
+
+def network_needed(conf, variants) -> tuple[bool, str]:
+    """Whether the ``segment`` stage runs the network, and why (for its record).
+
+    With ``network: needed`` only a variant whose keypoints come from the masks needs it;
+    without one, the stage writes no masks and void labels, so the road stage and the
+    height prior find no road (they say so) and no model or network is needed."""
+    c = load_conf(conf)
+    if c.backend != "onnx":
+        return False, f"backend {c.backend}: no network"
+    users = [k for k, v in (variants or {}).items() if v.get("keypoints") in MASKED_KEYPOINTS]
+    if users:
+        return True, f"variants {', '.join(users)} use the masks"
+    if c.network == "always":
+        return True, "segment.network: always (road labels)"
+    return False, ("no variant uses the masks (segment.network: needed): no masks and no road "
+                   "labels; -S segment.network=always runs the network for the road labels")
 
 
 class FrameSegmenter:
@@ -82,7 +107,7 @@ class FrameSegmenter:
             self.network = None
             self._describe = {"backend": "labels", "source": str(sequence.labels_dir)}
         elif c.backend == "onnx":
-            onnx_conf = merge(onnx_model.default_conf, c.onnx, where="segment.onnx")
+            onnx_conf = merge(onnx_model.default_conf, c.onnx, where="segment.onnx", rules=onnx_model.rules)
             if (calibration is None and sequence is not None and onnx_conf.quantize == "static"
                     and isinstance(onnx_conf.calibration_frames, int)):
                 calibration = [self.image(n) for n in
@@ -166,7 +191,7 @@ def calibration_images(conf, sequence: Sequence) -> list[np.ndarray] | None:
     conf = load_conf(conf)
     if conf.backend != "onnx":
         return None
-    onnx_conf = merge(onnx_model.default_conf, conf.onnx, where="segment.onnx")
+    onnx_conf = merge(onnx_model.default_conf, conf.onnx, where="segment.onnx", rules=onnx_model.rules)
     if onnx_conf.quantize != "static" or not isinstance(onnx_conf.calibration_frames, int):
         return None
     return [read_image(sequence.seg_image_path(n), grayscale=False)

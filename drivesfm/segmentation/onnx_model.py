@@ -24,17 +24,20 @@ from typing import Any, Mapping
 import cv2
 import numpy as np
 
-from ..config import ConfigError, merge, to_dict
+from ..config import ConfigError, Section, merge, to_dict
 from ..cityscapes import LABEL_ID_TO_TRAIN_ID, TRAIN_ID_NAMES, VOID
 from ..io import InputError, sha256_of
-from . import graph
+from . import graph, model_source
 
 log = logging.getLogger("drivesfm.segmentation")
 
 #: Defaults of the ONNX segmenter; user config is merged on top (unknown keys are errors).
 default_conf: dict[str, Any] = {
     "path": None,            # model file (.onnx); relative paths are taken from the working directory
-    "sha256": None,          # expected SHA-256 of the file, or None to skip the check
+    "sha256": None,          # expected SHA-256 of the file at `path`, or None to skip the check
+    # the publisher's file when `path` is null: {url, sha256, format}, fetched into the user
+    # cache, converted from QONNX if need be (model_source.py)
+    "source": None,
     "input_name": None,      # None = the model's first (non-initializer) input
     "input_size": None,      # [W, H] to resize to; None = the model's fixed size, or per image if dynamic
     "size_multiple": 1,      # dynamic dims: W and H must be multiples of this (image rounded to nearest)
@@ -63,6 +66,8 @@ default_conf: dict[str, Any] = {
     "allow_spinning": False,
     "providers": "cpu",      # cpu | cuda (cuda falls back to cpu with a warning when unavailable)
 }
+
+rules = {"source": Section(model_source.default_conf, model_source.rules)}
 
 _LABEL_SETS = {"trainid": len(TRAIN_ID_NAMES), "labelid": 34}
 _OPT_LEVELS = ("all", "extended", "basic", "disable")
@@ -93,12 +98,18 @@ class OnnxSegmenter:
         """``probability_of``: trainIds whose softmax probabilities are summed into the
         second result of :meth:`segment` (None: labels only). ``calibration``: images
         (as given to ``__call__``) that calibrate ``quantize: static``."""
-        self.conf = merge(default_conf, conf, where="segment.onnx")
+        self.conf = merge(default_conf, conf, where="segment.onnx", rules=rules)
         c = self.conf
+        self._expected_sha256 = c.sha256
         if c.path is None or str(c.path) == "":
-            raise ConfigError("segment.onnx.path: no model file given")
-        self.path = Path(str(c.path))
-        self._check_conf()
+            if c.source is None:
+                raise ConfigError("segment.onnx.path: no model file given (nor a segment.onnx.source)")
+            self._check_conf()
+            resolved = model_source.resolve(c)  # the cache, or a download and conversion
+            self.path, self._expected_sha256 = resolved.path, resolved.sha256
+        else:
+            self.path = Path(str(c.path))
+            self._check_conf()
         self._check_file()
 
         import onnx
@@ -197,7 +208,7 @@ class OnnxSegmenter:
         if not self.path.is_file():
             raise InputError(f"{self.path}: ONNX model file not found (segment.onnx.path, "
                              f"relative to {Path.cwd()})")
-        expected = self.conf.sha256
+        expected = self._expected_sha256
         if expected is not None and str(expected).strip():
             expected = str(expected).strip().lower()
             actual = sha256_of(self.path)
@@ -507,8 +518,13 @@ class OnnxSegmenter:
         return train_ids, prob
 
     def describe(self) -> dict:
-        """Resolved configuration and what was found in the model (for stage logs/artifacts)."""
-        return {**to_dict(self.conf), "input_name": self.input_name, "output_name": self.output_name,
+        """Resolved configuration and what was found in the model (for stage logs/artifacts).
+
+        ``path`` is the configured file, or the source's URL for a cached model (where the
+        user's cache is changes no result); ``model_sha256`` the file that was loaded."""
+        path = str(self.conf.path) if self.conf.path else self.conf.source.url
+        return {**to_dict(self.conf), "path": path, "model_sha256": self._expected_sha256,
+                "input_name": self.input_name, "output_name": self.output_name,
                 "model_input_hw": list(self.model_input_hw), "active_providers": self.providers,
                 "fake_quant_chains_stripped": self.stripped, **self.rewrites}
 
