@@ -13,6 +13,7 @@ stages:
     deps:
       - stages/download.py
       - drivesfm/datasets
+      - drivesfm/calibration.py
       - drivesfm/sequence.py
     params:
       - dataset
@@ -308,6 +309,7 @@ stages:
     deps:
       - stages/report.py
       - drivesfm/report.py
+      - drivesfm/evaluation.py
       - data/sequence
       - data/masks
       - features/all

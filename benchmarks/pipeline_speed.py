@@ -64,7 +64,7 @@ VARIANT = "semantic"
 KITTI_ROOT = REPO / ".." / "shared" / "data" / "kitti_odometry"
 PENET = REPO / ".." / "shared" / "models" / "penet_cityscapes_plain_dynHW.onnx"
 #: (stage module, counted in the variant's time); the order of dvc.yaml for one variant
-STAGES = [("download", False), ("segment", True), ("extract", True), ("mask_keypoints", True),
+STAGES = [("download", False), ("segment_model", False), ("segment", True), ("extract", True), ("mask_keypoints", True),
           ("pair", True), ("match", True), ("refine_keypoints", True), ("map", True),
           ("refine_bundle", True), ("road", False), ("evaluate", False)]
 PER_VARIANT = {"pair", "match", "refine_keypoints", "map", "refine_bundle", "road", "evaluate"}

@@ -187,3 +187,55 @@ def top_view_rows(names: list[str], gt: dict[str, np.ndarray], aligned: dict[str
         rows += [{"frame": index[n], "name": n, "path": path, "x_m": float(x), "y_m": float(y)}
                  for n, (x, y) in zip(shown, xy)]
     return rows
+
+
+# ---------------------------------------------------------------------------- without ground truth
+
+def scaled_poses(est: dict[str, np.ndarray], scale: float | None) -> dict[str, np.ndarray]:
+    """Camera-to-world poses with their positions multiplied by ``scale`` (None: unchanged, model units)."""
+    if scale is None or not np.isfinite(scale):
+        return {n: np.array(T, dtype=float) for n, T in est.items()}
+    out = {}
+    for n, T in est.items():
+        T = np.array(T, dtype=float)
+        T[:3, 3] *= scale
+        out[n] = T
+    return out
+
+
+def path_length(names: list[str], poses: dict[str, np.ndarray]) -> float:
+    """Length of the camera path through the posed frames of ``names``, in order (NaN: fewer than two)."""
+    from evo.core.trajectory import PosePath3D
+
+    shown = [poses[n] for n in names if n in poses]
+    return float(PosePath3D(poses_se3=shown).path_length) if len(shown) > 1 else float("nan")
+
+
+def cross_ate(names: list[str], trajectories: dict[str, dict[str, np.ndarray]], min_frames: int = 3) -> dict:
+    """ATE RMSE of each trajectory against each other one, after Sim(3): ``{(reference, other): rmse}``.
+
+    In the reference's units, over the frames both registered; NaN with fewer than ``min_frames``.
+    Without ground truth it says how far the variants are from each other: small values mean
+    they agree, not that they are right.
+    """
+    out = {}
+    for ref_name, ref in trajectories.items():
+        for other_name, other in trajectories.items():
+            if other_name == ref_name:
+                continue
+            common = {n: ref[n] for n in names if n in ref and n in other}
+            r = evaluate_trajectory(names, common, other, {"min_frames": max(int(min_frames), 3)})
+            out[(ref_name, other_name)] = r["ate_by_alignment"]["sim3"]["rmse"]
+    return out
+
+
+def estimate_top_view_rows(names: list[str], est: dict[str, np.ndarray]) -> list[dict]:
+    """Rows ``frame, name, path, x_m, y_m`` of an estimate alone (no ground truth), in its own top view."""
+    shown = [n for n in names if n in est]
+    if not shown:
+        return []
+    index = {n: i for i, n in enumerate(names)}
+    poses = np.array([est[n] for n in shown])
+    xy = top_view(poses[:, :3, 3], top_view_axes(poses), poses[0, :3, 3])
+    return [{"frame": index[n], "name": n, "path": "estimate", "x_m": float(x), "y_m": float(y)}
+            for n, (x, y) in zip(shown, xy)]

@@ -80,6 +80,62 @@ def table_rows(metrics: list[dict]) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=TABLE_COLUMNS)
 
 
+NO_GT_COLUMNS = ["Method", "Registered", "Models", "Reproj. error (px)", "Path length", "Road scale",
+                 "Scale spread (%)", "Time (min)"]
+
+
+def no_gt_table_rows(metrics: list[dict]) -> pd.DataFrame:
+    """The table of a run without ground truth: what can be measured without it. Path length in metres
+    at the road scale (model units without one)."""
+    import pandas as pd
+
+    rows = []
+    for m in metrics:
+        units = m.get("path_length_units", "m")
+        length = fmt(m.get("path_length"), 2)
+        rows.append({
+            "Method": m["label"], "Registered": f"{m['num_registered']}/{m['num_frames']}",
+            "Models": str(m["num_models"]), "Reproj. error (px)": fmt(m.get("reprojection_error_px")),
+            "Path length": length if length == "—" else f"{length} {units}",
+            "Road scale": "no scale" if m.get("road_scale") is None else fmt(m["road_scale"], 4),
+            "Scale spread (%)": fmt(m.get("road_scale_spread_pct"), 2),
+            "Time (min)": fmt(m["time_min"], 2),
+        })
+    return pd.DataFrame(rows, columns=NO_GT_COLUMNS)
+
+
+def cross_ate_lines(cross: dict, labels: dict[str, str], units: dict[str, str]) -> list[str]:
+    """Markdown lines: the ATE of each variant (column) against each other one (row) after Sim(3)."""
+    variants = list(labels)
+    lines = ["| against → | " + " | ".join(labels[v] for v in variants) + " |",
+             "|---|" + "---|" * len(variants)]
+    for ref in variants:
+        cells = ["—" if other == ref else fmt(cross.get((ref, other)), 4) for other in variants]
+        lines.append(f"| {labels[ref]} ({units[ref]}) | " + " | ".join(cells) + " |")
+    return lines + ["", "Each cell: the RMSE of the column variant's camera positions after a Sim(3) alignment "
+                    "onto the row variant's, over the frames both registered, in the row variant's units. "
+                    "Without ground truth this says how far the variants are from each other: agreement, "
+                    "not accuracy.", ""]
+
+
+def camera_lines(data_summary: dict, camera, metrics: list[dict]) -> list[str]:
+    """Markdown lines on where the intrinsics came from (own drives) and the focal length each run ended with."""
+    info = data_summary.get("camera_source")
+    if not info:
+        return []
+    how = {"intrinsics": "given (`dataset.camera.intrinsics`)", "file": "read from `dataset.camera.file`",
+           "fov": "from the field of view (`dataset.camera.fov_deg`)",
+           "self-calibration": "estimated from the frames (self-calibration)"}.get(info["source"], info["source"])
+    lines = [f"Camera: {camera.width}x{camera.height}, fx = {camera.fx:.2f}, fy = {camera.fy:.2f}, "
+             f"cx = {camera.cx:.2f}, cy = {camera.cy:.2f} px, {how}"
+             + (f", from {info['num_pairs']} frame pairs" if info.get("num_pairs") else "")
+             + ("; frames undistorted" if data_summary.get("undistorted") else "") + "."]
+    finals = [f"{m['label']} {m['focal_px'][0]:.2f}" for m in metrics if m.get("focal_px")]
+    if finals:
+        lines.append("Focal length fx of each final model (px): " + ", ".join(finals) + ".")
+    return lines + [""]
+
+
 def no_scale_lines(metrics: list[dict]) -> list[str]:
     """One line per variant without a road scale, saying why."""
     return [f"- {m['label']}: no scale: {m.get('road_scale_reason') or 'no road result'}."
@@ -184,16 +240,20 @@ def plot_trajectories(path: Path, gt: dict[str, np.ndarray], aligned: dict[str, 
     axes2 = top_view_axes(gt_poses)
     origin = gt_poses[0, :3, 3] if len(gt_poses) else np.zeros(3)
     gt_2d = top_view(gt_poses[:, :3, 3], axes2, origin)
+    own_view = not len(gt_poses)  # no ground truth: each estimate in its own top view
     plt = pyplot()
     fig, axs = plt.subplots(1, len(aligned), figsize=(5 * len(aligned), 4.6), squeeze=False)
     for ax, (variant, traj) in zip(axs[0], aligned.items()):
         if len(gt_2d):
             ax.plot(gt_2d[:, 0], gt_2d[:, 1], "-", color="0.3", lw=2, label="ground truth")
         if traj:
-            est_2d = top_view(np.array([traj[n][:3, 3] for n in traj]), axes2, origin)
+            poses = np.array([traj[n] for n in traj])
+            if own_view:
+                axes2, origin = top_view_axes(poses), poses[0, :3, 3]
+            est_2d = top_view(poses[:, :3, 3], axes2, origin)
             ax.plot(est_2d[:, 0], est_2d[:, 1], ".", ms=3, color="tab:red", label=f"estimate ({alignment})")
         else:
-            ax.text(0.5, 0.5, "no ground truth" if not len(gt_2d) else "no aligned estimate",
+            ax.text(0.5, 0.5, "no estimate" if not len(gt_2d) else "no aligned estimate",
                     transform=ax.transAxes, ha="center")
         ax.set_title(labels[variant])
         ax.set_aspect("equal", adjustable="datalim")
@@ -240,18 +300,22 @@ def plot_road_surfaces(path: Path, surfaces: dict[str, dict], labels: dict[str, 
 
 
 def plot_camera_heights(path: Path, heights: dict[str, pd.DataFrame], names: list[str], labels: dict[str, str],
-                        known: float) -> None:
-    """Each frame's camera height above its road plane, in metres at the variant's road scale."""
+                        known: float | None) -> None:
+    """Each frame's camera height above its road plane, in metres at the variant's road scale;
+    ``known`` None (no known height, no scale): relative to the variant's median height."""
     index = {n: i for i, n in enumerate(names)}
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(10, 3.2))
+    column = "height_m" if known is not None else "height"
     for variant, df in heights.items():
-        df = df.dropna(subset=["height_m"])
+        df = df.dropna(subset=[column])
         if not df.empty:
-            ax.plot(df["name"].map(index), df["height_m"], ".", ms=3, label=labels[variant])
-    ax.axhline(known, color="0.3", lw=1, ls="--", label=f"known height {known:g} m")
+            values = df[column] if known is not None else df[column] / df[column].median()
+            ax.plot(df["name"].map(index), values, ".", ms=3, label=labels[variant])
+    ax.axhline(1.0 if known is None else known, color="0.3", lw=1, ls="--",
+               label="median" if known is None else f"known height {known:g} m")
     ax.set_xlabel("frame index")
-    ax.set_ylabel("camera height (m)")
+    ax.set_ylabel("camera height (m)" if known is not None else "camera height / median")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -156,7 +156,7 @@ FRAME_KINDS = ("not registered", "no road pixels", "few road points", "no plane"
 class RoadResult:
     """Everything the road analysis found; ``scale`` is None with a ``reason`` when there is none."""
 
-    camera_height: float
+    camera_height: float | None        # None: not known (dataset.camera_height null), no metric scale
     frames: list[dict]                 # per frame in sequence order (registered or not)
     num_points: int                    # 3D points in the model
     num_road_points: int
@@ -171,7 +171,7 @@ class RoadResult:
     @classmethod
     def without_model(cls, names: list[str], camera_height: float, reason: str = "no reconstruction"):
         """The result for a variant whose mapping failed: no frame, no scale."""
-        return cls(check_camera_height(camera_height), [unregistered_row(n) for n in names], 0, 0,
+        return cls(check_camera_height(camera_height, allow_none=True), [unregistered_row(n) for n in names], 0, 0,
                    reason=reason, surface_reason="no scale", drift_summary={"applied": False, "reason": "no scale"})
 
     def frames_table(self) -> list[dict]:
@@ -200,8 +200,16 @@ class RoadResult:
         return self.drift.poses() if self.drift is not None else {}
 
 
-def check_camera_height(value) -> float:
-    """The known camera height in metres; ConfigError naming the key when it is missing or not positive."""
+#: The road stage's reason for no scale when the camera height is not known.
+NO_CAMERA_HEIGHT = "dataset.camera_height not set: metric scale unknown (model units)"
+
+
+def check_camera_height(value, allow_none: bool = False) -> float | None:
+    """The known camera height in metres; ConfigError naming the key when it is missing or not positive.
+
+    ``allow_none``: None passes (a user's own drive whose camera height is not known)."""
+    if value is None and allow_none:
+        return None
     try:
         height = float(value)
     except (TypeError, ValueError):
@@ -402,17 +410,23 @@ def local_planes(frames: Frames, road_xyz: np.ndarray, rows: dict[str, dict], co
 def model_scale(result: RoadResult, frames: Frames, planes: dict, conf) -> None:
     """Set ``result.scale`` and its statistics from the per-frame heights, or the reason there is none."""
     heights = {n: p[2] for n, p in planes.items()}
+    unknown = "" if result.camera_height is not None else f"{NO_CAMERA_HEIGHT}; and "
     if result.num_road_points < int(conf.min_road_points):
-        result.reason = f"{result.num_road_points} road points in the model (min {int(conf.min_road_points)})"
+        result.reason = (f"{unknown}{result.num_road_points} road points in the model "
+                         f"(min {int(conf.min_road_points)})")
         return
     if len(heights) < int(conf.min_frames):
-        result.reason = f"{len(heights)} frames with a road plane (min {int(conf.min_frames)})"
+        result.reason = f"{unknown}{len(heights)} frames with a road plane (min {int(conf.min_frames)})"
         return
-    H = result.camera_height
+    # without a known height the statistics are in units of the median height (spread, drift trend)
+    H = result.camera_height if result.camera_height is not None else 1.0
     result.stats = robust_scale(np.array(list(heights.values())), H)
     per_frame = np.array([H / heights[n] if n in heights else np.nan for n in frames.names])
     result.stats["scale_trajectory"] = trajectory_scale(frames.centres, per_frame, 2 * int(conf.window) + 1)
     result.stats["scale_method"] = str(conf.scale_method)
+    if result.camera_height is None:
+        result.reason = NO_CAMERA_HEIGHT
+        return
     result.scale = result.stats[f"scale_{conf.scale_method}"]
     if result.scale is None:
         result.reason = "the camera path has no extent (no trajectory scale)"
@@ -452,9 +466,10 @@ def analyse(rec, labels: Callable[[str], np.ndarray] | dict, names: list[str], c
     ``labels(name)``: the frame's Cityscapes trainId map; ``names``: all frames of the
     sequence in order; ``camera_height``: the known mounting height in metres;
     ``image(name)``: the frame's grayscale image, for the road surface (None: no surface).
+    ``camera_height`` None: no metric scale, the rest (planes, heights in model units, their spread) still.
     """
     conf = load_conf(conf)
-    camera_height = check_camera_height(camera_height)
+    camera_height = check_camera_height(camera_height, allow_none=True)
     train_ids = train_ids_of(conf.classes)
     get_labels = labels.__getitem__ if isinstance(labels, dict) else labels
     frames = Frames.from_reconstruction(rec)

@@ -6,7 +6,8 @@ Evaluates the final (bundle-refined) model, and the model as mapped for
 comparison; the road scale comes from ``road/<variant>/summary.json``. Writes the
 DVC metrics file ``metrics/<variant>.json`` and, in ``eval/<variant>/``,
 ``trajectory.txt`` (the final estimate under the headline alignment
-``evaluation.alignment``, in the poses.txt format) and the two DVC plots ``frames.csv``
+``evaluation.alignment``, in the poses.txt format; without ground truth the estimate in its
+model frame, in metres at the road scale when there is one, else model units) and the two DVC plots ``frames.csv``
 (its per-frame ATE and RPE) and ``top_view.csv`` (top-view positions of the ground
 truth and that aligned estimate); ``frames.csv`` has one row per frame and error
 (``ATE``, ``RPE``). Params: ``evaluation``, ``variants.<variant>.label``.
@@ -26,11 +27,13 @@ TOP_VIEW_COLUMNS = ["frame", "name", "path", "x_m", "y_m"]
 
 
 def load_model(folder):
-    """(camera poses by name, COLMAP mean reprojection error) of a model; empty if mapping failed."""
+    """(camera poses by name, COLMAP mean reprojection error, the first camera's focal lengths) of a
+    model; empty, NaN and None if mapping failed."""
     rec = artifacts.read_model(folder)
     if rec is None:
-        return {}, float("nan")
-    return mapping.camera_poses(rec), rec.compute_mean_reprojection_error()
+        return {}, float("nan"), None
+    focal = [float(f) for f in next(iter(rec.cameras.values())).params[:2]] if rec.cameras else None
+    return mapping.camera_poses(rec), rec.compute_mean_reprojection_error(), focal
 
 
 def _pct(fraction):
@@ -47,8 +50,8 @@ def main(params, args):
     matched = artifacts.read_summary(artifacts.matches_dir(name))
     road = artifacts.read_summary(artifacts.road_dir(name))
     height = refined.get("height_prior") or {}
-    final_poses, final_error = load_model(artifacts.refined_dir(name))
-    mapped_poses, mapped_error = load_model(artifacts.mapped_dir(name))
+    final_poses, final_error, final_focal = load_model(artifacts.refined_dir(name))
+    mapped_poses, mapped_error, _ = load_model(artifacts.mapped_dir(name))
     result = evaluation.evaluate_trajectory(sequence.names, sequence.poses, final_poses, params.evaluation,
                                             road_scale=road["scale"])
     before_ba = evaluation.evaluate_trajectory(sequence.names, sequence.poses, mapped_poses,
@@ -58,10 +61,19 @@ def main(params, args):
     corrected = evaluation.drift_corrected_ate(
         sequence.names, sequence.poses, read_poses(artifacts.road_dir(name) / artifacts.ROAD_TRAJECTORY),
         params.evaluation)
+    # without ground truth: the estimate itself (metres at the road scale, else model units)
+    with_gt = bool(sequence.poses)
+    at_road_scale = evaluation.scaled_poses(final_poses, road["scale"])
+    trajectory = result["aligned"] if with_gt else at_road_scale
     times = timing.stage_times(variants.method_stages(name, variant))
     known = [t for t in times.values() if t is not None]
     metrics = {
-        "variant": name, "label": variant.label,
+        "variant": name, "label": variant.label, "ground_truth": with_gt,
+        # the trajectory in eval/<variant>/trajectory.txt: aligned to the ground truth, or the estimate
+        "trajectory_frame": "ground truth" if with_gt else "model",
+        "path_length": evaluation.path_length(sequence.names, at_road_scale),
+        "path_length_units": "model units" if road["scale"] is None else "m",
+        "focal_px": final_focal,
         "ate_rmse_m": result["ate"]["rmse"], "ate_mean_m": result["ate"]["mean"],
         "ate_median_m": result["ate"]["median"], "ate_max_m": result["ate"]["max"],
         "rpe_trans_rmse_m": result["rpe_translation"]["rmse"],
@@ -110,11 +122,12 @@ def main(params, args):
     frames = pd.DataFrame([{"frame": index[f["name"]], "name": f["name"], "error": error, "error_m": f[key]}
                            for key, error in (("ate_m", "ATE"), ("rpe_m", "RPE"))
                            for f in result["frames"]], columns=FRAME_COLUMNS)
-    top = pd.DataFrame(evaluation.top_view_rows(sequence.names, sequence.poses, result["aligned"]),
-                       columns=TOP_VIEW_COLUMNS)
+    top_rows = (evaluation.top_view_rows(sequence.names, sequence.poses, result["aligned"]) if with_gt
+                else evaluation.estimate_top_view_rows(sequence.names, at_road_scale))
+    top = pd.DataFrame(top_rows, columns=TOP_VIEW_COLUMNS)
     out = artifacts.eval_dir(name)
     with atomic_path(out / "trajectory.txt") as tmp:
-        write_poses(tmp, result["aligned"])
+        write_poses(tmp, trajectory)
     with atomic_path(out / "frames.csv") as tmp:
         frames.to_csv(tmp, index=False)
     with atomic_path(out / "top_view.csv") as tmp:

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from drivesfm import artifacts, datasets, report
+from drivesfm import artifacts, datasets, evaluation, report
 from drivesfm.config import params_path
 from drivesfm.features import on_mask
 from drivesfm.io import atomic_path, read_image, read_json, remove_output
@@ -80,11 +80,12 @@ def main(params, args):
     roads = [artifacts.read_summary(artifacts.road_dir(v)) for v in variants]
     data_summary = artifacts.read_summary(artifacts.SEQUENCE)
     alignment = params.evaluation.alignment
-    camera_height = float(params.dataset.camera_height)
+    camera_height = params.dataset.get("camera_height")
+    with_gt = any(m.get("ground_truth", True) for m in metrics)
     remove_output(artifacts.REPORT)
     with atomic_path(artifacts.FIGURES, is_dir=True) as fig_dir:
         report.plot_trajectories(fig_dir / "trajectories.png", sequence.poses, aligned, labels,
-                                 report.ALIGNMENT_NAMES[alignment])
+                                 report.ALIGNMENT_NAMES[alignment] if with_gt else "no ground truth")
         report.plot_frame_errors(fig_dir / "frame_errors.png", frames, labels)
         mask_fig = masking_figure(fig_dir / "masking.png", sequence, with_moving)
         report.plot_road_surfaces(fig_dir / "road_surface.png", road_surfaces(variants, roads), labels)
@@ -92,21 +93,34 @@ def main(params, args):
                                    {v: artifacts.read_road_frames(artifacts.road_dir(v) / artifacts.ROAD_FRAMES)
                                     for v in variants},
                                    sequence.names, labels, camera_height)
+    height_text = "not known (`dataset.camera_height`: null)" if camera_height is None else f"{camera_height:g} m"
     lines = [f"# {params.report.title}", "",
-             f"Dataset: **{params.dataset.name}**, {len(sequence.names)} frames "
-             f"({data_summary.get('num_frames_with_pose', len(sequence.poses))} with ground truth).",
-             f"ATE is the RMSE of camera positions after {report.ALIGNMENT_NAMES[alignment]} alignment "
-             f"(`evaluation.alignment: {alignment}`), over the registered frames that have ground truth "
-             "(their number is in the details); Time counts every stage a variant needs (segmentation, "
-             "extraction, pairing, matching, refinement, mapping), shared ones included. "
-             "Road scale: metres per model unit from the road plane and the camera's known height "
-             f"({camera_height:g} m), without ground truth; its error is against the Sim(3) scale. The next "
-             "three columns are the ATE after Sim(3), after scaling by the road scale and an SE(3) "
-             "alignment, and after scaling to the ground truth's path length and SE(3) (the reference "
-             "protocol). The two drift-corrected columns are not the SfM result: they are the ATE of the "
-             "camera path re-scaled frame by frame with the camera-height prior (`road.drift`, its own "
-             "table under Details), after Sim(3) and at its own metric scale with SE(3).", "",
-             report.markdown_table(report.table_rows(metrics)), ""]
+             f"Dataset: **{params.dataset.name}** ({datasets.describe(params.dataset)}), {len(sequence.names)} frames "
+             f"({data_summary.get('num_frames_with_pose', len(sequence.poses))} with ground truth).", ""]
+    lines += report.camera_lines(data_summary, sequence.camera, metrics)
+    if with_gt:
+        lines += [f"ATE is the RMSE of camera positions after {report.ALIGNMENT_NAMES[alignment]} alignment "
+                  f"(`evaluation.alignment: {alignment}`), over the registered frames that have ground truth "
+                  "(their number is in the details); Time counts every stage a variant needs (segmentation, "
+                  "extraction, pairing, matching, refinement, mapping), shared ones included. "
+                  "Road scale: metres per model unit from the road plane and the camera's known height "
+                  f"({height_text}), without ground truth; its error is against the Sim(3) scale. The next "
+                  "three columns are the ATE after Sim(3), after scaling by the road scale and an SE(3) "
+                  "alignment, and after scaling to the ground truth's path length and SE(3) (the reference "
+                  "protocol). The two drift-corrected columns are not the SfM result: they are the ATE of the "
+                  "camera path re-scaled frame by frame with the camera-height prior (`road.drift`, its own "
+                  "table under Details), after Sim(3) and at its own metric scale with SE(3).", "",
+                  report.markdown_table(report.table_rows(metrics)), ""]
+    else:
+        units = {v: m.get("path_length_units", "m") for v, m in zip(variants, metrics)}
+        cross = evaluation.cross_ate(sequence.names, aligned, params.evaluation.min_frames)
+        lines += ["No ground truth: no ATE. The table shows what is measured without it: registered frames "
+                  "and models, COLMAP's mean reprojection error of the final model, the length of the camera "
+                  "path (metres at the road scale, from the road plane and the camera height "
+                  f"{height_text}; model units without a scale), the road scale and its spread over the "
+                  "frames, and the time per variant.", "",
+                  report.markdown_table(report.no_gt_table_rows(metrics)), "",
+                  "### The variants against each other", "", *report.cross_ate_lines(cross, labels, units)]
     lines += report.no_scale_lines(metrics) + ([""] if report.no_scale_lines(metrics) else [])
     lines += report.no_drift_lines(metrics) + ([""] if report.no_drift_lines(metrics) else [])
     reference = getattr(datasets.dataset_module(params.dataset.name), "reference_results", None)

@@ -92,3 +92,14 @@ def test_every_dataset_has_a_camera_height_equal_to_its_code_default(dataset):
 
     cfg = compose(f"dataset={dataset}")["dataset"]
     assert cfg["camera_height"] == dataset_module(dataset).default_conf["camera_height"] > 0
+
+
+@pytest.mark.parametrize("dataset", ["video", "images"])
+def test_own_drive_presets_restate_the_code_defaults(dataset):
+    """conf/dataset/{video,images}.yaml list every key (nested camera and ground truth too) with the
+    code's default: a user reads the preset and sees everything there is to set."""
+    from drivesfm.datasets import dataset_module
+
+    cfg = compose(f"dataset={dataset}")["dataset"]
+    assert cfg == dataset_module(dataset).default_conf
+    assert compose(f"dataset={dataset}")["segment"]["backend"] == "onnx"

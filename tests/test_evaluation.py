@@ -143,3 +143,32 @@ def test_drift_corrected_path_is_evaluated_at_its_own_metric_scale():
     none = drift_corrected_ate(list(gt), gt, {})  # no corrected path: no number
     assert np.isnan(none["sim3"]) and np.isnan(none["se3"]) and np.isnan(none["scale_error_pct"])
     assert none["num_evaluated"] == 0
+
+
+def test_without_ground_truth_variants_are_compared_with_each_other():
+    """cross_ate: a Sim(3) copy of a trajectory agrees with it exactly; a bent one does not, in the
+    reference's units; frames registered by one variant only are left out."""
+    from drivesfm.evaluation import cross_ate, path_length, scaled_poses
+
+    a = _loop()
+    b = _sim3(a, 3.0, _rot_z(0.3), np.array([1.0, 2.0, 0.0]))
+    c = {n: T.copy() for n, T in a.items()}
+    for i, T in enumerate(c.values()):
+        T[2, 3] += 0.5 * np.sin(i)  # bumps of up to 0.5 m
+    del c["000000.png"]
+    cross = cross_ate(list(a), {"a": a, "b": b, "c": c})
+    assert cross[("a", "b")] < 1e-9 and cross[("b", "a")] < 1e-9
+    assert 0.1 < cross[("a", "c")] < 0.5 and cross[("b", "c")] == pytest.approx(3 * cross[("a", "c")], rel=0.05)
+    assert path_length(list(b), b) == pytest.approx(3 * path_length(list(a), a))
+    assert path_length(list(a), scaled_poses(a, 2.0)) == pytest.approx(2 * path_length(list(a), a))
+    assert path_length(list(a), scaled_poses(a, None)) == pytest.approx(path_length(list(a), a))
+
+
+def test_estimate_top_view_without_ground_truth_starts_at_the_origin():
+    from drivesfm.evaluation import estimate_top_view_rows
+
+    poses = _loop()
+    rows = estimate_top_view_rows(list(poses), poses)
+    assert len(rows) == len(poses) and {r["path"] for r in rows} == {"estimate"}
+    assert rows[0]["x_m"] == pytest.approx(0) and rows[0]["y_m"] == pytest.approx(0)
+    assert estimate_top_view_rows(list(poses), {}) == []

@@ -502,6 +502,63 @@ def test_kitti360_layout_runs_end_to_end(workspace, tmp_path):
     assert "Dataset: **kitti360**" in (workspace / "reports" / "report.md").read_text()
 
 
+def test_own_frames_without_ground_truth_run_to_a_report(workspace, tmp_path):
+    """`dvc exp run -S dataset=images` on a folder of frames (with per-pixel labels, no poses): every
+    stage runs and the report shows what needs no ground truth; then, without a camera height, the
+    same in model units (stages by hand in a bare copy)."""
+    from drivesfm.sequence import Sequence, read_poses
+
+    seq = Sequence.load(workspace / "data" / "sequence")
+    frames, labels = tmp_path / "frames", tmp_path / "labels"
+    frames.mkdir()
+    labels.mkdir()
+    for i, name in enumerate(seq.names):
+        shutil.copy(seq.image_path(name), frames / f"cam_{i:03d}.png")
+        shutil.copy(seq.label_path(name), labels / f"cam_{i:03d}.png")
+    c = seq.camera
+    try:
+        proc = sh([sys.executable, "-m", "dvc", "exp", "run", "-S", "dataset=images",
+                   "-S", f"dataset.path={frames}", "-S", f"dataset.labels={labels}",
+                   "-S", f"dataset.camera.intrinsics=[{c.fx},{c.fy},{c.cx},{c.cy}]",
+                   "-S", "dataset.camera_height=1.6", "-S", "segment=labels",
+                   "-S", "~variants.baseline", "-S", "~variants.moving"], workspace)
+        assert {"download", "report", "evaluate@temporal", "evaluate@semantic"} <= ran_stages(proc.stdout + proc.stderr)
+        report = (workspace / "reports" / "report.md").read_text()
+        assert "Dataset: **images**" in report and "(0 with ground truth)" in report
+        assert "No ground truth: no ATE." in report and "| Method | ATE (m) |" not in report
+        assert "| Method | Registered | Models | Reproj. error (px) | Path length | Road scale |" in report
+        assert "### The variants against each other" in report
+        assert "Camera: 352x94" in report and "given (`dataset.camera.intrinsics`)" in report
+        for v, label in (("temporal", "+temporal"), ("semantic", "+temporal+semantic")):
+            m = json.loads((workspace / "metrics" / f"{v}.json").read_text())
+            assert m["ground_truth"] is False and m["ate_rmse_m"] is None and m["num_registered"] >= 3
+            units = "m" if m["road_scale"] is not None else "model units"
+            assert m["path_length_units"] == units and m["path_length"] > 0
+            row = next(ln for ln in report.splitlines() if ln.startswith(f"| {label} | "))
+            assert f"{m['num_registered']}/{len(seq.names)}" in row and f"{m['path_length']:.2f} {units}" in row
+            assert len(read_poses(workspace / "eval" / v / "trajectory.txt")) == m["num_registered"]
+            top = (workspace / "eval" / v / "top_view.csv").read_text().splitlines()
+            assert len(top) == 1 + m["num_registered"] and all(",estimate," in ln for ln in top[1:])
+        cross = next(ln for ln in report.splitlines() if ln.startswith("| +temporal ("))
+        assert re.fullmatch(r"\| \+temporal \((m|model units)\) \| — \| \d+\.\d{4} \|", cross), cross
+        ws = bare_copy(workspace, tmp_path / "ws")
+        params = params_file(ws, "dataset=images", f"dataset.path={frames}", f"dataset.labels={labels}",
+                             f"dataset.camera.intrinsics=[{c.fx},{c.fy},{c.cx},{c.cy}]", "segment=labels",
+                             "~variants.baseline", "~variants.moving")
+        for v in ("temporal", "semantic"):
+            for name in ("road", "evaluate"):
+                stage(ws, name, v, params=params)
+        stage(ws, "report", params=params)
+        m = json.loads((ws / "metrics" / "temporal.json").read_text())
+        assert m["road_scale"] is None and m["path_length_units"] == "model units"
+        assert m["road_scale_reason"].startswith("dataset.camera_height not set: metric scale unknown")
+        report = (ws / "reports" / "report.md").read_text()
+        assert "camera height not known (`dataset.camera_height`: null)" in report
+        assert f"- +temporal: no scale: {m['road_scale_reason']}." in report
+    finally:
+        restore(workspace)
+
+
 @pytest.mark.slow
 def test_synthetic_default_through_the_pipeline(tmp_path):
     """`dvc exp run` of +temporal+semantic on the synthetic default (150 frames): the done-when figures.

@@ -98,3 +98,32 @@ def test_mask_provenance_names_backend_threshold_and_policy():
     for text in ("`m.onnx` at input scale 0.75", "static int8", "P(dynamic) >= 0.5", "window 1"):
         assert text in lines[3] and text in lines[4]
     assert "| +moving | moving | moving:" in lines[4] and "±2 frames" in lines[4]
+
+
+def test_without_ground_truth_the_table_shows_what_needs_none():
+    metrics = [{"label": "+temporal", "num_registered": 40, "num_frames": 41, "num_models": 1,
+                "reprojection_error_px": 0.71234, "path_length": 123.456, "path_length_units": "m",
+                "road_scale": 0.0123456, "road_scale_spread_pct": 2.345, "time_min": 1.25},
+               {"label": "+temporal+semantic", "num_registered": 41, "num_frames": 41, "num_models": 2,
+                "reprojection_error_px": 0.7, "path_length": 9.87, "path_length_units": "model units",
+                "road_scale": None, "road_scale_spread_pct": None, "time_min": 1.5}]
+    md = report.markdown_table(report.no_gt_table_rows(metrics))
+    assert "| +temporal | 40/41 | 1 | 0.712 | 123.46 m | 0.0123 | 2.35 | 1.25 |" in md
+    assert "| +temporal+semantic | 41/41 | 2 | 0.700 | 9.87 model units | no scale | — | 1.50 |" in md
+    assert "ATE" not in md
+    labels = {"temporal": "+temporal", "semantic": "+temporal+semantic"}
+    lines = "\n".join(report.cross_ate_lines({("temporal", "semantic"): 0.1234, ("semantic", "temporal"): 0.01},
+                                             labels, {"temporal": "m", "semantic": "model units"}))
+    assert "| +temporal (m) | — | 0.1234 |" in lines
+    assert "| +temporal+semantic (model units) | 0.0100 | — |" in lines
+
+
+def test_camera_lines_say_where_the_intrinsics_came_from():
+    from drivesfm.sequence import Camera
+
+    cam = Camera(1226, 370, 702.35, 702.35, 613.0, 185.0)
+    summary = {"camera_source": {"source": "self-calibration", "focal": 702.35, "num_pairs": 57}}
+    lines = report.camera_lines(summary, cam, [{"label": "+temporal", "focal_px": [705.1, 705.1]}])
+    assert lines[0].startswith("Camera: 1226x370, fx = 702.35") and "self-calibration" in lines[0]
+    assert "from 57 frame pairs" in lines[0] and lines[1] == "Focal length fx of each final model (px): +temporal 705.10."
+    assert report.camera_lines({}, cam, []) == []

@@ -278,8 +278,23 @@ def test_per_frame_table_and_failed_mapping(result, scene):
     assert failed.scale is None and failed.reason == "no reconstruction" and failed.surface is None
     assert failed.summary()["num_registered"] == 0
     assert all(r["reason"] == "not registered" for r in failed.frames_table())
-    with pytest.raises(ConfigError, match="dataset.camera_height.*None"):
-        road.RoadResult.without_model(scene["names"], None)
+    with pytest.raises(ConfigError, match="dataset.camera_height.*-1"):
+        road.RoadResult.without_model(scene["names"], -1.0)
+    assert road.RoadResult.without_model(scene["names"], None).summary()["camera_height_m"] is None
+
+
+def test_without_a_camera_height_planes_and_spread_but_no_scale(result, scene):
+    """An own drive whose camera height is not known: the same planes and relative heights, no metric
+    scale, no surface and no drift correction, each saying why."""
+    unknown = road.analyse(scene["rec"], scene["labels"], scene["names"], None,
+                           image=lambda n: scene["images"][n])
+    assert unknown.scale is None and unknown.reason == road.NO_CAMERA_HEIGHT
+    assert unknown.surface is None and unknown.surface_reason == "no scale"
+    assert unknown.drift_summary == {"applied": False, "reason": "no scale"}
+    known, free = result.summary(), unknown.summary()
+    assert free["num_frames_with_height"] == known["num_frames_with_height"] > 0
+    assert free["scale_spread_pct"] == pytest.approx(known["scale_spread_pct"])
+    assert all(r["height_m"] is None for r in unknown.frames_table())
 
 
 def test_model_image_outside_the_sequence_is_named(scene):

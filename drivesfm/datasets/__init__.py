@@ -23,6 +23,8 @@ DATASETS = {
     "synthetic": "drivesfm.datasets.synthetic",
     "kitti_odometry": "drivesfm.datasets.kitti_odometry",
     "kitti360": "drivesfm.datasets.kitti360",
+    "video": "drivesfm.datasets.video",
+    "images": "drivesfm.datasets.images",
 }
 
 

@@ -38,7 +38,8 @@ from ..io import InputError, check_png_complete, png_header, read_image, read_la
 from ..progress import progress
 from ..sequence import Camera, check_pose, parse_numbers, read_number_lines, write_sequence_meta
 from .download import DownloadError, NotAnArchive, extract_members, fetch, url_filename
-from .kitti_odometry import frame_range, read_calib_matrix
+from ..calibration import read_calib_matrix
+from .kitti_odometry import frame_range
 
 log = logging.getLogger(__name__)
 

@@ -18,8 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError, Rule, integer, number, optional, string
+from ..calibration import read_calib_matrix
 from ..io import InputError, read_image
-from ..sequence import Camera, check_pose, parse_numbers, read_number_lines, write_sequence_meta
+from ..sequence import Camera, write_sequence_meta
+from .ground_truth import read_kitti_poses
 from ..progress import progress
 
 default_conf = {
@@ -68,31 +70,9 @@ def describe(conf) -> str:
             f"frames {conf['first']}-{conf['last']}{stride}")
 
 
-def read_calib_matrix(calib_path: Path, key: str) -> np.ndarray:
-    """The 3x4 matrix on the ``<key>:`` line of a KITTI calibration file."""
-    if not calib_path.is_file():
-        raise InputError(f"{calib_path}: calibration file not found")
-    for lineno, line in enumerate(calib_path.read_text().splitlines(), 1):
-        if line.startswith(f"{key}:"):
-            return parse_numbers(line[len(key) + 1:].split(), 12, f"{calib_path}:{lineno}").reshape(3, 4)
-    raise InputError(f"{calib_path}: no {key}: line")
-
-
 def read_projection(calib_path: Path, camera: int) -> np.ndarray:
     """The 3x4 ``P<camera>`` matrix of a KITTI odometry ``calib.txt``."""
     return read_calib_matrix(calib_path, f"P{camera}")
-
-
-def read_kitti_poses(path: Path) -> np.ndarray:
-    """All poses of a KITTI ``poses/NN.txt`` as (N, 4, 4), each checked (finite, rigid)."""
-    if not path.is_file():
-        raise InputError(f"{path}: ground-truth pose file not found")
-    lines = read_number_lines(path, 12)
-    T = np.tile(np.eye(4), (len(lines), 1, 1))
-    for i, (lineno, values) in enumerate(lines):
-        T[i, :3, :4] = values.reshape(3, 4)
-        check_pose(T[i], f"{path}:{lineno}")
-    return T
 
 
 def frame_range(conf) -> list[int]:
