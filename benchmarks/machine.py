@@ -3,18 +3,13 @@ from __future__ import annotations
 
 import os
 import platform
-from pathlib import Path
 
 
 def cpu_model() -> str:
-    """CPU model name from /proc/cpuinfo (platform.processor() is empty on many Linux systems)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "?"
+    """The CPU model and its widest SIMD (:func:`drivesfm.report.cpu_model`)."""
+    from drivesfm.report import cpu_model as model
+
+    return model()
 
 
 def describe() -> dict:

@@ -53,6 +53,10 @@ TIMINGS = Path("timings")
 REPORT = Path("reports/report.md")
 FIGURES = Path("reports/figures")
 
+#: Every folder a stage writes into (the debris of a killed stage is looked for there).
+ARTIFACT_ROOTS = ("data", "features", "pairs", "matches", "models", "road", "eval", "metrics", "timings",
+                  "reports")
+
 SUMMARY = "summary.json"
 FEATURES = "features.h5"
 PAIRS = "pairs.txt"

@@ -240,6 +240,24 @@ def compose_yaml(overrides: list[str] | None = None, config_dir: str | Path = "c
     return OmegaConf.to_yaml(cfg)
 
 
+def hydra_message(err: Exception) -> str:
+    """Hydra's error as one line, without its search-path listing; unknown groups and keys say what exists."""
+    text = str(err).strip()
+    first = text.splitlines()[0] if text else type(err).__name__
+    if "Could not override" in first or "Key '" in text and "is not in struct mode" in text:
+        key = re.search(r"override '([^']+)'", first)
+        return (f"{key.group(1) if key else first}: no such key in conf/ (check the spelling; "
+                "`python -m drivesfm.config --help` lists the groups)")
+    missing = re.search(r"Could not find '([^'/]+)/([^']+)'", first)
+    if missing:
+        group, choice = missing.groups()
+        folder = Path("conf") / group
+        options = sorted(p.stem for p in folder.glob("*.yaml")) if folder.is_dir() else []
+        return f"{group}={choice}: no such preset in conf/{group}/" + (
+            f"; choose one of {', '.join(options)}" if options else "")
+    return first
+
+
 def main() -> None:
     """``python -m drivesfm.config [overrides...]``: write params.yaml from conf/ (as dvc exp run).
 
@@ -253,7 +271,18 @@ def main() -> None:
     from drivesfm.config import ConfigError as PackageConfigError
     from drivesfm.validate import validate_params
 
-    text = compose_yaml(sys.argv[1:])
+    args = sys.argv[1:]
+    if any(a in ("-h", "--help") for a in args):
+        print("usage: python -m drivesfm.config [OVERRIDE ...]\n\n"
+              "Writes params.yaml from conf/ (Hydra compose, as `dvc exp run` does), validated first.\n"
+              "OVERRIDE: a group choice (dataset=kitti_odometry, mapper=global), a value "
+              "(temporal.k=3, dataset.root=/data/kitti) or a removal (~variants.baseline).\n"
+              "Groups: " + ", ".join(sorted(p.name for p in Path("conf").iterdir() if p.is_dir())))
+        return
+    try:
+        text = compose_yaml(args)
+    except Exception as err:  # Hydra's composition and override-grammar errors
+        sys.exit(f"error: {hydra_message(err)} (params.yaml not written)")
     try:
         validate_params(OmegaConf.create(text))
     except PackageConfigError as err:

@@ -47,9 +47,11 @@ def _nan_stats() -> dict:
 def _ape(ref, est_poses: list[np.ndarray], scale: float | None):
     """evo APE of ``est_poses``: Sim(3)-aligned when ``scale`` is None, else scaled then SE(3)-aligned.
 
-    Returns (evo result, the aligned copy of the estimate).
+    Returns (evo result, the aligned copy of the estimate), or None when no alignment exists
+    (positions on one line or one point: Umeyama's covariance is rank-deficient).
     """
     from evo.core import metrics
+    from evo.core.geometry import GeometryException
     from evo.core.trajectory import PosePath3D
     from evo.main_ape import ape
 
@@ -57,8 +59,11 @@ def _ape(ref, est_poses: list[np.ndarray], scale: float | None):
     aligned = PosePath3D(poses_se3=est_poses)
     if scale is not None:
         aligned.scale(scale)
-    result = ape(ref, aligned, metrics.PoseRelation.translation_part, align=True,
-                 correct_scale=scale is None)
+    try:
+        result = ape(ref, aligned, metrics.PoseRelation.translation_part, align=True,
+                     correct_scale=scale is None)
+    except GeometryException:
+        return None
     return result, aligned
 
 
@@ -96,7 +101,12 @@ def evaluate_trajectory(names: list[str], gt: dict[str, np.ndarray], est: dict[s
                 "ate_by_alignment": {a: _nan_stats() for a in ALIGNMENTS}, "frames": [], "aligned": {}}
     ref = PosePath3D(poses_se3=[gt[n] for n in common])
     est_poses = [est[n] for n in common]
-    results = {"sim3": _ape(ref, est_poses, None)}
+    sim3_result = _ape(ref, est_poses, None)
+    if sim3_result is None:  # e.g. every evaluated camera on one straight line: no Sim(3)
+        return {**out, "ate": _nan_stats(), "rpe_translation": _nan_stats(), "scale": nan,
+                "ate_by_alignment": {a: _nan_stats() for a in ALIGNMENTS}, "frames": [], "aligned": {},
+                "reason": "no Sim(3) alignment: the evaluated camera positions are (nearly) collinear"}
+    results = {"sim3": sim3_result}
     sim3 = results["sim3"][0].np_arrays["alignment_transformation_sim3"]
     out["scale"] = float(np.cbrt(np.linalg.det(sim3[:3, :3])))
     est_length = PosePath3D(poses_se3=est_poses).path_length
@@ -104,9 +114,13 @@ def evaluate_trajectory(names: list[str], gt: dict[str, np.ndarray], est: dict[s
         out["path_length_scale"] = float(ref.path_length / est_length)
         out["path_length_scale_error_pct"] = 100.0 * (out["path_length_scale"] / out["scale"] - 1.0)
         results["se3_path_length"] = _ape(ref, est_poses, out["path_length_scale"])
+        if results["se3_path_length"] is None:
+            del results["se3_path_length"]
     if road_scale is not None and np.isfinite(road_scale) and road_scale > 0:
         out["road_scale_error_pct"] = 100.0 * (float(road_scale) / out["scale"] - 1.0)
         results["se3_road_scale"] = _ape(ref, est_poses, float(road_scale))
+        if results["se3_road_scale"] is None:
+            del results["se3_road_scale"]
     out["ate_by_alignment"] = {a: _stats(results[a][0]) if a in results else _nan_stats() for a in ALIGNMENTS}
     out["ate"] = out["ate_by_alignment"][conf.alignment]
     if conf.alignment in results:

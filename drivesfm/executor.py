@@ -285,6 +285,37 @@ class _ProcessPool(_InProcess):
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
+#: Seconds to wait for a dask scheduler's handshake, and for its first worker.
+CONNECT_TIMEOUT_S, WORKER_TIMEOUT_S = 20.0, 30.0
+
+
+def _connect(distributed, address: str, timeout_s: float):
+    """A ``distributed.Client`` of the scheduler at ``address``, or a ConfigError within ``timeout_s`` + 5 s.
+
+    A service that accepts the TCP connection but is not a dask scheduler (an HTTP server, say)
+    never completes the handshake, and the client waits on it past its own timeout; so the client
+    is made in a daemon thread and given up on after the deadline.
+    """
+    result: dict[str, Any] = {}
+
+    def make() -> None:
+        try:
+            result["client"] = distributed.Client(address, timeout=f"{timeout_s:g}s")
+        except BaseException as err:  # noqa: BLE001 - reported below
+            result["error"] = err
+
+    thread = threading.Thread(target=make, name="dask-connect", daemon=True)
+    thread.start()
+    thread.join(timeout_s + 5.0)
+    if "client" in result:
+        return result["client"]
+    what = (f"no dask scheduler answers at {address} ({result['error']})" if "error" in result else
+            f"{address} accepts connections but answers no dask handshake within {timeout_s + 5:g} s "
+            "(is it a dask scheduler?)")
+    raise ConfigError(f"executor.address: {what}; start one with `dask scheduler` or set "
+                      "executor.address: null for a local cluster")
+
+
 class _Dask:
     """A dask.distributed scheduler at ``address``, or a LocalCluster for this stage."""
 
@@ -295,11 +326,7 @@ class _Dask:
         self.threads = threads
         self.cluster = None
         if conf.address:
-            try:
-                self.client = distributed.Client(conf.address, timeout="20s")
-            except OSError as err:
-                raise ConfigError(f"executor.address: no dask scheduler answers at {conf.address} "
-                                  f"({err})") from None
+            self.client = _connect(distributed, conf.address, CONNECT_TIMEOUT_S)
             self.name = f"dask scheduler {conf.address}"
         else:
             n = conf.n_workers or usable_cores()
@@ -320,7 +347,12 @@ class _Dask:
     def _check_workers(self, address: str | None) -> None:
         """The workers exist and run this ``drivesfm`` (the tasks call its functions)."""
         if address and not self.client.nthreads():
-            self.client.wait_for_workers(1, timeout=60)
+            try:
+                self.client.wait_for_workers(1, timeout=WORKER_TIMEOUT_S)
+            except TimeoutError:  # distributed's WorkerStartTimeoutError is one
+                raise ConfigError(f"executor.address {address}: the dask scheduler has no worker (none joined "
+                                  f"within {WORKER_TIMEOUT_S:g} s); start one in the repository root with "
+                                  f"`PYTHONPATH=$PWD dask worker {address}`") from None
         try:
             digests = self.client.run(code_digest)
         except ModuleNotFoundError as err:

@@ -77,6 +77,33 @@ def remove_stale_temporaries(path: str | Path) -> list[Path]:
     return stale
 
 
+_TEMPORARY = re.compile(r"\.[^/]+\.[A-Za-z0-9_]+\.tmp(\.[A-Za-z0-9]+)?")
+
+
+def remove_debris(roots, max_depth: int = 4) -> list[Path]:
+    """Remove every temporary output (``.<name>.<random>.tmp*``) below ``roots``: what a killed stage left.
+
+    A stage's own writes remove their stale siblings (:func:`atomic_path`), but a stage that is
+    restored from DVC's run cache runs no code, so each stage sweeps the artifact folders first
+    (DVC runs one stage at a time in a workspace).
+    """
+    found = []
+    for root in map(Path, roots):
+        if not root.is_dir():
+            continue
+        stack = [(root, 0)]
+        while stack:
+            folder, depth = stack.pop()
+            for entry in folder.iterdir():
+                if _TEMPORARY.fullmatch(entry.name):
+                    found.append(entry)
+                elif entry.is_dir() and not entry.is_symlink() and depth < max_depth:
+                    stack.append((entry, depth + 1))
+    for path in found:
+        _remove(path)
+    return found
+
+
 def remove_output(path: str | Path) -> None:
     """Delete a stale output so that a failed stage leaves nothing behind."""
     _remove(Path(path))

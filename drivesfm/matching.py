@@ -11,6 +11,8 @@ verification keep zero matches, so ``matches.h5``
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .config import integer, merge, number
@@ -51,33 +53,70 @@ def _pycolmap_camera(camera: Camera):
 
 
 def unit_descriptors(desc: np.ndarray) -> np.ndarray:
-    """uint8 SIFT descriptors as float32 unit vectors (dot product = cosine similarity)."""
+    """uint8 SIFT descriptors as float32 unit vectors (for retrieval; matching uses :class:`Descriptors`)."""
     unit = desc.astype(np.float32)
     unit /= np.maximum(np.linalg.norm(unit, axis=1, keepdims=True), 1e-6)
     return unit
 
 
-def mutual_nearest_neighbours(u0: np.ndarray, u1: np.ndarray, max_ratio: float = 0.8,
+@dataclass(frozen=True)
+class Descriptors:
+    """uint8 SIFT descriptors held as float32 integers, with their inverse norms.
+
+    Why not unit vectors: a product of unit vectors is rounded in an order that depends on
+    the BLAS kernel (AVX2, AVX-512 ...), so a nearest-neighbour or ratio decision can flip
+    from one CPU to another. Products of the integer values are exact in float32 whatever
+    the order (128 x 255 x 255 < 2^24), and the cosine is then two correctly rounded
+    multiplications: the same bits on every x86-64 machine.
+    """
+
+    values: np.ndarray    # (N, 128) float32, integer-valued
+    inv_norm: np.ndarray  # (N,) float32
+
+    @classmethod
+    def of(cls, desc: np.ndarray) -> "Descriptors":
+        values = np.asarray(desc, dtype=np.uint8).astype(np.float32)
+        squares = (values * values).sum(axis=1)  # exact: integers below 2^24
+        return cls(values, (np.float32(1.0) / np.maximum(np.sqrt(squares), np.float32(1e-6))).astype(np.float32))
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+    def cosine(self, other: "Descriptors") -> np.ndarray:
+        """(N, M) cosine similarities, the same bits on any CPU."""
+        sim = self.values @ other.values.T
+        sim *= self.inv_norm[:, None]
+        sim *= other.inv_norm[None, :]
+        return sim
+
+    def pair_cosine(self, other: "Descriptors", pairs: np.ndarray) -> np.ndarray:
+        """Cosine of the descriptor pairs ``pairs`` (K, 2), exact as :meth:`cosine`."""
+        dots = np.einsum("ij,ij->i", self.values[pairs[:, 0]].astype(np.int64),
+                         other.values[pairs[:, 1]].astype(np.int64)).astype(np.float32)
+        return dots * self.inv_norm[pairs[:, 0]] * other.inv_norm[pairs[:, 1]]
+
+
+def mutual_nearest_neighbours(d0: Descriptors, d1: Descriptors, max_ratio: float = 0.8,
                               max_distance: float = 0.7, cross_check: bool = True) -> np.ndarray:
-    """COLMAP's SIFT matching rule on unit descriptors, vectorised.
+    """COLMAP's SIFT matching rule, vectorised, with CPU-independent decisions (:class:`Descriptors`).
 
     A match (i, j) needs j to be i's nearest neighbour with distance below
     ``max_distance`` and below ``max_ratio`` times the second-nearest distance
     (Lowe's ratio test), and, with ``cross_check``, i to be j's nearest neighbour.
     (pycolmap's CPU matcher applies the same rule but is several times slower here.)
     """
-    if len(u0) < 2 or len(u1) < 2:
+    if len(d0) < 2 or len(d1) < 2:
         return np.zeros((0, 2), np.int64)
-    sim = u0 @ u1.T
-    rows = np.arange(len(u0))
+    sim = d0.cosine(d1)
+    rows = np.arange(len(d0))
     best = np.argmax(sim, axis=1)
     s1 = sim[rows, best]
     sim[rows, best] = -np.inf
     s2 = sim.max(axis=1)
     sim[rows, best] = s1
-    d1 = np.sqrt(np.maximum(2.0 - 2.0 * s1, 0.0))
-    d2 = np.sqrt(np.maximum(2.0 - 2.0 * s2, 0.0))
-    idx = np.nonzero((d1 < max_distance) & (d1 < max_ratio * d2))[0]
+    d1_ = np.sqrt(np.maximum(2.0 - 2.0 * s1, 0.0))
+    d2_ = np.sqrt(np.maximum(2.0 - 2.0 * s2, 0.0))
+    idx = np.nonzero((d1_ < max_distance) & (d1_ < max_ratio * d2_))[0]
     if cross_check and len(idx):  # only the survivors' columns: a full column argmax costs half the matmul
         idx = idx[np.argmax(sim[:, best[idx]], axis=0) == idx]
     return np.stack([idx, best[idx]], axis=1)
@@ -104,7 +143,7 @@ class PairMatcher:
 
     def match(self, name0: str, feats0: dict, name1: str, feats1: dict,
               prepared: dict | None = None) -> dict:
-        """One pair; ``prepared``: a dict that keeps each image's unit descriptors between calls."""
+        """One pair; ``prepared``: a dict that keeps each image's :class:`Descriptors` between calls."""
         import pycolmap
 
         prepared = {} if prepared is None else prepared
@@ -122,7 +161,7 @@ class PairMatcher:
         config = pycolmap.TwoViewGeometryConfiguration(geom.config).name
         if len(inliers) < self._two_view_opts.min_num_inliers:
             return {**empty, "config": config}
-        scores = np.einsum("ij,ij->i", u0[inliers[:, 0]], u1[inliers[:, 1]]).clip(0, 1)
+        scores = u0.pair_cosine(u1, inliers).clip(0, 1)
         # Median triangulation angle of the inliers: the pair's parallax (what the adaptive
         # window and COLMAP's initial-pair check measure a baseline by).
         tri_angle = float("nan")
@@ -132,9 +171,9 @@ class PairMatcher:
                 "config": config, "num_putative": int(len(putative)), "tri_angle": tri_angle}
 
 
-def _prepare(prepared: dict, name: str, feats: dict) -> tuple[np.ndarray, np.ndarray]:
+def _prepare(prepared: dict, name: str, feats: dict) -> tuple[np.ndarray, Descriptors]:
     if name not in prepared:
-        prepared[name] = (feats["keypoints"].astype(np.float64), unit_descriptors(feats["descriptors"]))
+        prepared[name] = (feats["keypoints"].astype(np.float64), Descriptors.of(feats["descriptors"]))
     return prepared[name]
 
 

@@ -222,6 +222,12 @@ def check_sequence(root: str | Path, where: str = "data/sequence") -> None:
     """
     seq = Sequence.load(root)
     size = (seq.camera.width, seq.camera.height)
+    c = seq.camera
+    if not (c.fx > 0 and c.fy > 0 and np.isfinite([c.fx, c.fy, c.cx, c.cy]).all()):
+        raise InputError(f"{where}/camera.json: focal lengths must be positive, got fx={c.fx:g}, fy={c.fy:g}")
+    if not (0 <= c.cx <= c.width and 0 <= c.cy <= c.height):
+        raise InputError(f"{where}/camera.json: principal point ({c.cx:g}, {c.cy:g}) lies outside the "
+                         f"{c.width}x{c.height} image")
     for name in seq.names:
         for folder in ("images",) + (("labels",) if seq.has_labels else ()):
             path = seq.root / folder / name

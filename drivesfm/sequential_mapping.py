@@ -125,6 +125,11 @@ class SequentialMapper:
                 raise ConfigError(f"mapper.sequential.relaxed.{key}: not an IncrementalMapperOptions field")
             setattr(self.relaxed, key, type(getattr(self.relaxed, key))(value))
         self.mapper = pycolmap.IncrementalMapper(database_cache)
+        graph = database_cache.correspondence_graph
+        # frames with no verified match at all (no keypoints: black, a tunnel, a dropped frame):
+        # COLMAP's calls on them fail (unordered_map::at), and nothing could register them anyway
+        self.matchable = np.array([graph.exists_image(iid) and graph.num_correspondences_for_image(iid) > 0
+                                   for iid in self.order], bool)
         self.registered = np.zeros(len(self.order), bool)
         self.how = {}  # frame index -> registration method
         self._route_steps: list[float] = []  # recent inter-frame steps, for the continuity check
@@ -154,10 +159,10 @@ class SequentialMapper:
         """Unregistered pairs (i, j) in search order: i from ``start`` on, j from the widest gap down."""
         c, n = self.conf, len(self.order)
         for i in range(start, min(start + int(c.init_window), n - 1)):
-            if self.registered[i]:
+            if self.registered[i] or not self.matchable[i]:
                 continue
             for j in range(min(i + int(c.init_max_gap), n - 1), i + min_gap - 1, -1):
-                if not self.registered[j]:
+                if not self.registered[j] and self.matchable[j]:
                     yield i, j
 
     def _register(self, rec, f: int) -> str | None:
@@ -166,6 +171,8 @@ class SequentialMapper:
         A pose that breaks the motion continuity of its neighbours is undone and the next
         method tried.
         """
+        if not self.matchable[f]:
+            return None
         iid = self.order[f]
         attempts = [("pnp", lambda: self.mapper.register_next_image(self.mapper_options, iid)),
                     ("relaxed", lambda: self.mapper.register_next_image(self.relaxed, iid))]
@@ -187,7 +194,7 @@ class SequentialMapper:
     def _continues_motion(self, rec, f: int) -> bool:
         """Is frame ``f``'s new pose a plausible continuation of its registered neighbours?"""
         near = [g for g in range(f - 6, f + 7)
-                if g != f and 0 <= g < len(self.order) and rec.image(self.order[g]).has_pose]
+                if g != f and 0 <= g < len(self.order) and self.matchable[g] and rec.image(self.order[g]).has_pose]
         if not near:
             return True
         p = min(near, key=lambda g: abs(g - f))
@@ -392,6 +399,7 @@ class SequentialMapper:
             methods[how] = methods.get(how, 0) + 1
         self.stats.update({
             "num_merged": merged,
+            "unmatchable_frames": [int(f) for f in np.nonzero(~self.matchable)[0]],
             "registration_methods": methods,
             "unregistered_frames": [int(f) for f in np.nonzero(~self.registered)[0]],
         })

@@ -14,6 +14,8 @@ which
 """
 from __future__ import annotations
 
+import importlib.abc
+import importlib.util
 import logging
 import os
 import signal
@@ -24,8 +26,9 @@ from typing import Callable
 from omegaconf import DictConfig
 
 from . import timing
+from .artifacts import ARTIFACT_ROOTS
 from .config import ConfigError, load_params
-from .io import InputError
+from .io import InputError, remove_debris
 from .validate import validate_params
 
 log = logging.getLogger("drivesfm")
@@ -42,6 +45,38 @@ def _terminate(signum, frame) -> None:  # noqa: ARG001 - signal handler signatur
     raise Terminated(128 + signum)
 
 
+class _KeepSigtermHandler(importlib.abc.MetaPathFinder):
+    """Re-installs the SIGTERM handler right after ``pycolmap`` is imported.
+
+    pycolmap's import installs glog's failure-signal handler in C, which replaces ours: a
+    SIGTERM during mapping then printed a C++ stack trace and killed the process before
+    the temporary outputs could be removed. Stages import pycolmap lazily (0.5 s), so the
+    handler is put back at that moment instead of importing it in every stage.
+    """
+
+    def find_spec(self, name, path, target=None):
+        if name != "pycolmap":
+            return None
+        sys.meta_path.remove(self)
+        try:
+            spec = importlib.util.find_spec(name)
+        finally:
+            sys.meta_path.insert(0, self)
+        if spec is None or spec.loader is None:
+            return spec
+        loader = spec.loader
+        exec_module = loader.exec_module
+
+        def exec_and_reinstall(module):
+            exec_module(module)
+            if signal.getsignal(signal.SIGTERM) is _terminate:
+                signal.signal(signal.SIGTERM, _terminate)
+            sys.meta_path[:] = [f for f in sys.meta_path if f is not self]
+
+        loader.exec_module = exec_and_reinstall
+        return spec
+
+
 def run(main: Callable[[DictConfig, list[str]], dict | None], stage: str,
         argv: list[str] | None = None) -> None:
     """Run ``main(params, args)`` as the stage ``stage``; exit 2 with a clear message on user errors.
@@ -54,8 +89,12 @@ def run(main: Callable[[DictConfig, list[str]], dict | None], stage: str,
     args = list(sys.argv[1:] if argv is None else argv)
     name = f"{stage}@{args[0]}" if args else stage
     previous = signal.signal(signal.SIGTERM, _terminate)
+    if "pycolmap" not in sys.modules:
+        sys.meta_path.insert(0, _KeepSigtermHandler())
     try:
         params = validate_params(load_params())
+        for debris in remove_debris(ARTIFACT_ROOTS):
+            log.info("removed %s, left by a stage that was killed", debris)
         start = time.perf_counter()
         steps = main(params, args)
         timing.write(name, time.perf_counter() - start, steps)

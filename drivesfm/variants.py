@@ -35,7 +35,10 @@ _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 def load_conf(conf: Any, where: str = "variants") -> DictConfig:
     """All variants, each checked; at least one, with names usable as file names."""
     conf = to_dict(conf) if isinstance(conf, DictConfig) else conf
-    if not isinstance(conf, dict) or not conf:
+    if isinstance(conf, dict) and not conf:
+        raise ConfigError(f"{where}: no variant left; at least one is needed (each `~{where}.<name>` "
+                          "removes one)")
+    if not isinstance(conf, dict):
         raise ConfigError(f"{where}: expected a mapping of variant names to variants, got {conf!r}")
     out = {}
     for name, variant in conf.items():

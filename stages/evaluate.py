@@ -100,6 +100,9 @@ def main(params, args):
         "num_frames": result["num_frames"], "num_registered": result["num_registered"],
         "num_with_gt": result["num_with_gt"], "num_evaluated": result["num_evaluated"],
         "registered_ratio": result["registered_ratio"],
+        # which frames are missing, and which of them had no verified match at all (black, featureless)
+        "unregistered_frames": [n for n in sequence.names if n not in final_poses],
+        "unmatched_frames": [sequence.names[i] for i in mapped.get("unmatchable_frames", [])],
         "ate_rmse_m_before_ba": before_ba["ate"]["rmse"],
         "reprojection_error_px": final_error,
         "reprojection_error_mapped_px": mapped_error,

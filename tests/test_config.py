@@ -103,3 +103,33 @@ def test_own_drive_presets_restate_the_code_defaults(dataset):
     cfg = compose(f"dataset={dataset}")["dataset"]
     assert cfg == dataset_module(dataset).default_conf
     assert compose(f"dataset={dataset}")["segment"]["backend"] == "onnx"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["dataset=kitti"], "error: dataset=kitti: no such preset in conf/dataset/; choose one of images, kitti360, "
+                        "kitti_odometry, synthetic, video (params.yaml not written)"),
+    (["temporl.k=3"], "error: temporl.k: no such key in conf/"),
+    (["temporal.k=2.7"], "error: temporal.k: expected an integer >= 1, got 2.7 (float) (params.yaml not written)"),
+    ([f"~variants.{v}" for v in ("baseline", "temporal", "semantic", "moving")],
+     "error: variants: no variant left; at least one is needed"),
+])
+def test_make_params_errors_are_one_line_and_write_nothing(tmp_path, args, message):
+    """`python -m drivesfm.config` (make params) on bad overrides: one line naming the key or choice,
+    no traceback, params.yaml untouched; --help is a usage text."""
+    import shutil
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    shutil.copytree(REPO / "conf", tmp_path / "conf")
+    (tmp_path / "params.yaml").write_text("untouched\n")
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(REPO)}
+    proc = subprocess.run([sys.executable, "-m", "drivesfm.config", *args], cwd=tmp_path, env=env,
+                          capture_output=True, text=True)
+    assert proc.returncode != 0 and proc.stderr.strip().startswith(message), proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+    assert (tmp_path / "params.yaml").read_text() == "untouched\n"
+    usage = subprocess.run([sys.executable, "-m", "drivesfm.config", "--help"], cwd=tmp_path, env=env,
+                           capture_output=True, text=True)
+    assert usage.returncode == 0 and usage.stdout.startswith("usage: python -m drivesfm.config")

@@ -172,3 +172,16 @@ def test_estimate_top_view_without_ground_truth_starts_at_the_origin():
     assert len(rows) == len(poses) and {r["path"] for r in rows} == {"estimate"}
     assert rows[0]["x_m"] == pytest.approx(0) and rows[0]["y_m"] == pytest.approx(0)
     assert estimate_top_view_rows(list(poses), {}) == []
+
+
+def test_collinear_cameras_have_no_sim3_and_do_not_crash():
+    """Cameras on one straight line (a short straight stretch mapped): Umeyama has no unique
+    rotation; the ATE is null with the reason, not an exception."""
+    gt = {}
+    for i in range(6):
+        T = np.eye(4)
+        T[2, 3] = float(i)
+        gt[f"{i:06d}.png"] = T
+    est = {n: T.copy() for n, T in gt.items()}
+    res = evaluate_trajectory(list(gt), gt, est, road_scale=1.0)
+    assert np.isnan(res["ate"]["rmse"]) and "collinear" in res["reason"] and res["num_evaluated"] == 6

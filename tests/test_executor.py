@@ -231,3 +231,35 @@ def test_dask_local_cluster_of_two_workers_writes_the_same_bytes(sequence, refer
                              "executor.chunk_size=2")
         got = run_stages(params, workspace(sequence, tmp_path), monkeypatch)
     assert got == reference
+
+
+def test_an_address_that_is_not_a_dask_scheduler_fails_fast_naming_it():
+    """An HTTP server accepts the connection but never answers dask's handshake: one line naming the
+    address within the deadline, not a hang."""
+    import http.server
+    import threading
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    address = f"tcp://127.0.0.1:{server.server_address[1]}"
+    t = time.perf_counter()
+    try:
+        with pytest.raises(ConfigError, match=f"executor.address: .*{address}.*dask scheduler"):
+            executor.start({"backend": "dask", "address": address}).open()
+    finally:
+        server.shutdown()
+    assert time.perf_counter() - t < executor.CONNECT_TIMEOUT_S + 10
+
+
+def test_a_scheduler_without_workers_says_what_to_start(monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    monkeypatch.setattr(executor, "WORKER_TIMEOUT_S", 2.0)
+    with distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cluster:
+        address = cluster.scheduler_address
+        with pytest.raises(ConfigError, match=rf"executor.address {address}: the dask scheduler has no worker "
+                                              rf".*dask worker {address}"):
+            executor.start({"backend": "dask", "address": address}).open()

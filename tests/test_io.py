@@ -107,3 +107,22 @@ def test_unreadable_image_names_the_file(tmp_path):
         read_image(bad)
     with pytest.raises(InputError, match="missing.png: image file not found"):
         read_image(tmp_path / "missing.png")
+
+
+def test_debris_of_killed_stages_is_swept_and_nothing_else(tmp_path):
+    from drivesfm.io import remove_debris
+
+    keep = [tmp_path / "models" / "mapped" / "semantic" / "sparse", tmp_path / "data" / ".gitignore",
+            tmp_path / "eval" / "x" / "trajectory.txt"]
+    junk = [tmp_path / "models" / "mapped" / ".semantic.k3j_x9.tmp", tmp_path / "metrics" / ".semantic.json.abc123.tmp.json",
+            tmp_path / "data" / ".sequence.q1w2e3.tmp"]
+    for p in keep + junk:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        if p.suffix in (".tmp", "") and "sparse" not in p.name and p.name != ".gitignore":
+            p.mkdir()
+            (p / "database.db").write_bytes(b"x")
+        else:
+            p.write_text("x")
+    removed = remove_debris([tmp_path / r for r in ("data", "models", "metrics", "eval")])
+    assert sorted(removed) == sorted(junk)
+    assert all(p.exists() for p in keep) and not any(p.exists() for p in junk)

@@ -73,3 +73,20 @@ def test_temporal_variant_registers_all_frames_accurately(tmp_path):
     assert first.keys() == second.keys()
     for name in first:
         np.testing.assert_array_equal(first[name], second[name])
+
+
+@needs_kitti_odometry
+def test_a_calibration_of_zeros_fails_at_download_naming_the_file(tmp_path):
+    """P0 of twelve zeros parses; fx = 0 is caught at download, not later as a singular matrix."""
+    root = tmp_path / "kitti"
+    (root / "sequences" / "06" / "image_0").mkdir(parents=True)
+    (root / "poses").mkdir()
+    for i in range(3):
+        shutil.copy(KITTI_ODOMETRY / "sequences" / "06" / "image_0" / f"{i:06d}.png",
+                    root / "sequences" / "06" / "image_0")
+    shutil.copy(KITTI_ODOMETRY / "poses" / "06.txt", root / "poses")
+    (root / "sequences" / "06" / "calib.txt").write_text("P0: " + " ".join(["0"] * 12) + "\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    with pytest.raises(InputError, match=r"calib.txt \(P0\): focal lengths must be positive, got fx=0"):
+        datasets.materialize(OmegaConf.create({"name": "kitti_odometry", "root": str(root), "last": 2}), out)

@@ -82,6 +82,7 @@ def _initial_pair(passes, num_frames=12, **conf):
     mapper.conf = load_conf(conf)
     mapper.order = list(range(num_frames))
     mapper.registered = np.zeros(num_frames, bool)
+    mapper.matchable = np.ones(num_frames, bool)
     mapper.options = mapping.pipeline_options(mapping.load_conf(), seed=0)
     mapper.mapper = _TwoViewOracle(passes)
     return mapper._initial_pair(0)
@@ -100,3 +101,23 @@ def test_initial_pair_falls_back_to_near_frames_when_no_wider_pair_passes():
     i, j, _, _ = _initial_pair({(4, 5): 1.0})
     assert (i, j) == (4, 5)
     assert _initial_pair({}) is None
+
+
+@pytest.mark.parametrize("blank", [0, 10])
+def test_a_frame_without_keypoints_is_left_unregistered(cut_street, blank):
+    """An all-black frame (a tunnel, a lens cap, a dropped frame), first or in the middle: no
+    keypoints, no matches. It is reported unregistered and mapping goes on past it."""
+    image_dir, names, poses, feats, matches = cut_street
+    feats = dict(feats)
+    feats[names[blank]] = {k: v[:0] for k, v in feats[names[blank]].items()}
+    matches = {p: m for p, m in matches.items() if names[blank] not in p}
+    rec, stats = mapping.reconstruct(image_dir, names, CAMERA, feats, matches, {"strategy": "sequential"})
+    registered = set(mapping.camera_poses(rec))
+    assert names[blank] not in registered and len(registered) >= len(names) - 2, stats
+    assert blank in stats["unregistered_frames"]
+
+
+def test_nothing_verifies_is_a_result(cut_street):
+    image_dir, names, poses, feats, matches = cut_street
+    rec, stats = mapping.reconstruct(image_dir, names, CAMERA, feats, {}, {"strategy": "sequential"})
+    assert rec is None and stats["num_registered"] == 0 and stats["num_models"] == 0

@@ -38,7 +38,7 @@ from ..io import InputError, check_png_complete, png_header, read_image, read_la
 from ..progress import progress
 from ..sequence import Camera, check_pose, parse_numbers, read_number_lines, write_sequence_meta
 from .download import DownloadError, NotAnArchive, extract_members, fetch, url_filename
-from ..calibration import read_calib_matrix
+from ..calibration import check_intrinsics, read_calib_matrix
 from .kitti_odometry import frame_range
 
 log = logging.getLogger(__name__)
@@ -314,6 +314,7 @@ def _materialize_root(conf, root: Path, frames: list[int], out_dir: Path, extra:
         offset = np.eye(4)
         offset[0, 3] = -(P[0, 3] - P0[0, 3]) / P[0, 0]
         poses = {n: T @ offset for n, T in poses.items()}
+    check_intrinsics(P[:, :3], size[0], size[1], f"{root / CALIBRATION} (P_rect_{camera:02d})")
     cam = Camera(size[0], size[1], P[0, 0], P[1, 1], P[0, 2], P[1, 2])
     summary = {
         "num_frames": len(names),

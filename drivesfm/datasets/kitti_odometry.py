@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError, Rule, integer, number, optional, string
-from ..calibration import read_calib_matrix
+from ..calibration import check_intrinsics, read_calib_matrix
 from ..io import InputError, read_image
 from ..sequence import Camera, write_sequence_meta
 from .ground_truth import read_kitti_poses
@@ -142,6 +142,7 @@ def materialize(conf, out_dir: Path, ex=None) -> dict:
         offset = np.eye(4)
         offset[0, 3] = -(P[0, 3] - P0[0, 3]) / P[0, 0]
         poses = {n: T @ offset for n, T in poses.items()}
+    check_intrinsics(P[:, :3], width, height, str(seq_dir / "calib.txt") + f" (P{conf.camera})")
     camera = Camera(width, height, P[0, 0], P[1, 1], P[0, 2], P[1, 2])
     summary = {"num_frames": len(names), "source": str(root), "frames": [frames[0], frames[-1]],
                "stride": conf.stride,

@@ -63,7 +63,7 @@ import numpy as np
 from ..config import ConfigError, merge
 from ..features import on_mask
 from ..matching import default_conf as matching_default_conf
-from ..matching import mutual_nearest_neighbours, unit_descriptors
+from ..matching import Descriptors, mutual_nearest_neighbours
 from ..sequence import Camera
 from ..cityscapes import train_ids_of
 
@@ -172,7 +172,7 @@ def inverse_depth(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray
 @dataclass
 class Frame:
     keypoints: np.ndarray  # (N, 2) COLMAP coordinates
-    unit: np.ndarray  # (N, 128) unit descriptors
+    descriptors: Descriptors  # SIFT descriptors, matched with CPU-independent decisions
     dynamic: np.ndarray  # (N,) bool: on the dynamic mask
     ground: np.ndarray  # (N,) bool: labelled with a ground class
     component: np.ndarray  # (N,) int: connected component of the mask under the keypoint (0: none)
@@ -214,7 +214,7 @@ class MotionClassifier:
         h, w = mask.shape
         rows = np.clip(np.floor(kp[:, 1]).astype(int), 0, h - 1)
         cols = np.clip(np.floor(kp[:, 0]).astype(int), 0, w - 1)
-        return Frame(kp, unit_descriptors(feats["descriptors"]), on_mask(kp, mask),
+        return Frame(kp, Descriptors.of(feats["descriptors"]), on_mask(kp, mask),
                      on_mask(kp, ground) & ~on_mask(kp, mask), comp[rows, cols].astype(np.int64),
                      first_free_row_below(mask), xyz)
 
@@ -315,7 +315,7 @@ class MotionClassifier:
                 f0, f1 = cache[i], cache[j]
                 if not (f0.dynamic.any() or f1.dynamic.any()):
                     continue
-                m = mutual_nearest_neighbours(f0.unit, f1.unit, self.match_conf.max_ratio,
+                m = mutual_nearest_neighbours(f0.descriptors, f1.descriptors, self.match_conf.max_ratio,
                                               self.match_conf.max_distance, self.match_conf.cross_check)
                 if c.track_weight > 0:
                     links.append((i, j, m[f0.dynamic[m[:, 0]] & f1.dynamic[m[:, 1]]]))

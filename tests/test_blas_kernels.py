@@ -1,0 +1,57 @@
+"""The same bytes whatever BLAS kernel the CPU selects, for the stages that can promise it.
+
+OpenBLAS picks its kernel by CPU (Haswell on AVX2, SkylakeX on AVX-512 ...); float32 products
+of unit descriptors round differently per kernel and used to flip nearest-neighbour and ratio
+decisions, so ``matches/`` differed between machines. The matcher now multiplies the integer
+descriptor values (exact in float32, :class:`drivesfm.matching.Descriptors`). Here the tiny
+synthetic sequence runs from ``download`` to ``match`` under two forced kernels (both run on
+any AVX2 CPU) and every output is compared byte for byte. The stages after ``match`` are not
+covered: see docs/architecture.md, Determinism.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from drivesfm.config import compose_yaml
+
+REPO = Path(__file__).resolve().parents[1]
+STAGES = [["download"], ["segment_model"], ["segment"], ["extract"], ["mask_keypoints"],
+          ["pair", "baseline"], ["match", "baseline"], ["pair", "semantic"], ["match", "semantic"]]
+OUTPUTS = ["data/sequence", "data/masks", "features/all", "features/static", "pairs/baseline",
+           "matches/baseline", "pairs/semantic", "matches/semantic"]
+
+
+def digest(folder: Path) -> str:
+    h = hashlib.sha256()
+    for path in sorted(p for p in folder.rglob("*") if p.is_file()):
+        h.update(str(path.relative_to(folder)).encode() + path.read_bytes())
+    return h.hexdigest()
+
+
+def run_under(kernel: str, ws: Path) -> dict[str, str]:
+    ws.mkdir()
+    for item in ("conf", "stages", "drivesfm"):
+        shutil.copytree(REPO / item, ws / item, ignore=shutil.ignore_patterns("__pycache__"))
+    (ws / "params.yaml").write_text(compose_yaml(
+        ["dataset.num_frames=8", "+dataset.width=352", "+dataset.height=94", "executor.workers=1",
+         "~variants.temporal", "~variants.moving"], config_dir=ws / "conf"))
+    env = {**os.environ, "PYTHONPATH": str(ws), "DRIVESFM_PROGRESS": "0", "OPENBLAS_CORETYPE": kernel}
+    for stage in STAGES:
+        proc = subprocess.run([sys.executable, "-m", f"stages.{stage[0]}", *stage[1:]], cwd=ws, env=env,
+                              capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return {out: digest(ws / out) for out in OUTPUTS}
+
+
+@pytest.mark.skipif(os.uname().machine != "x86_64", reason="OpenBLAS kernel names are x86-64's")
+def test_stages_up_to_matching_give_the_same_bytes_under_two_blas_kernels(tmp_path):
+    first = run_under("Haswell", tmp_path / "haswell")
+    second = run_under("Sandybridge", tmp_path / "sandybridge")
+    assert first == second
