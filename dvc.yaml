@@ -188,6 +188,7 @@ stages:
         - drivesfm/mapping.py
         - drivesfm/sequential_mapping.py
         - drivesfm/chunked_mapping.py
+        - drivesfm/global_mapping.py
         - data/sequence/frames.txt
         - data/sequence/camera.json
         - data/sequence/images

@@ -118,6 +118,16 @@ mapper:
     max_error: 0.05
     refine: junctions
     junction_frames: 60
+  global_mapper:
+    relative_poses: estimate
+    max_rotation_error_deg: 10.0
+    track_min_num_views: 3
+    positioning_loss_scale: 0.1
+    ba_num_iterations: 3
+    max_angular_reproj_error_deg: 1.0
+    max_normalized_reproj_error: 0.01
+    min_tri_angle_deg: 1.0
+    retriangulation: true
 refine:
   enabled: true
   dense_features:

@@ -7,11 +7,14 @@ Usage (from the repository root, after ``dvc repro`` or on any materialised sequ
 
 Runs COLMAP's own SIFT extraction (``pycolmap.extract_features``), its sequential
 matcher with ``overlap`` = K and quadratic overlap off (the same +-K window as the
-``window`` pairs here), and its incremental mapper with the driving initialisation
-settings this project uses (``init_max_forward_motion`` 1.0, ``init_min_tri_angle`` 4)
-and the known intrinsics held fixed; then evaluates the largest model with the
-project's evaluation (Sim(3)-aligned ATE, evo). Prints the machine, ATE, registered
-frames, models and the time of each step. Everything else is COLMAP's default
+``window`` pairs here), then both of pycolmap's mappers on that one database: the
+incremental mapper with the driving initialisation settings this project uses
+(``init_max_forward_motion`` 1.0, ``init_min_tri_angle`` 4) and the global mapper
+(``pycolmap.global_mapping``, GLOMAP, ``GlobalPipelineOptions()`` as they come), each
+with the known intrinsics held fixed, the seed and the thread count given; then
+evaluates each one's largest model with the project's evaluation (Sim(3)-aligned ATE,
+evo). Prints the machine, and per mapper ATE, registered frames, models and the time of
+each step (extraction and matching are shared; ``--mappers`` picks one of them). Everything else is COLMAP's default
 (8192 features, ``first_octave`` -1); ``--max-features 2048 --first-octave 0`` gives
 the project's extraction settings for a like-for-like comparison.
 """
@@ -32,9 +35,43 @@ from drivesfm import evaluation, mapping  # noqa: E402
 from drivesfm.sequence import Sequence  # noqa: E402
 
 
+MAPPERS = ("incremental", "global")
+
+
+def global_options(seed: int, num_threads: int):
+    """``GlobalPipelineOptions()`` as they come, but the seed, the threads, the CPU and the intrinsics held."""
+    import pycolmap
+
+    opts = pycolmap.GlobalPipelineOptions()
+    opts.num_threads = int(num_threads)
+    opts.random_seed = int(seed)
+    m = opts.mapper
+    m.num_threads, m.random_seed = int(num_threads), int(seed)
+    m.global_positioning.use_gpu = False
+    ba = m.bundle_adjustment
+    ba.refine_focal_length = ba.refine_principal_point = ba.refine_extra_params = False
+    ba.ceres.use_gpu = False
+    return opts
+
+
+def _evaluate(sequence: Sequence, models: dict) -> dict:
+    best = max(models.values(), key=lambda r: r.num_reg_images(), default=None)
+    poses = mapping.camera_poses(best) if best is not None else {}
+    result = evaluation.evaluate_trajectory(sequence.names, sequence.poses, poses)
+    return {"ate_rmse_m": result["ate"]["rmse"], "rpe_trans_rmse_m": result["rpe_translation"]["rmse"],
+            "num_registered": result["num_registered"], "num_frames": result["num_frames"],
+            "num_models": len(models)}
+
+
 def run_anchor(sequence: Sequence, overlap: int = 5, max_features: int = 8192, first_octave: int = -1,
-               seed: int = 0, num_threads: int = 1) -> dict:
-    """Plain pycolmap (extract, sequential match, incremental map) on ``sequence``; metrics and times."""
+               seed: int = 0, num_threads: int = 1, mappers=MAPPERS) -> dict:
+    """Plain pycolmap (extract, sequential match, then each mapper) on ``sequence``; metrics and times.
+
+    The incremental mapper's metrics are the top-level keys (``times_s``: extract, match,
+    map); with ``"global"`` in ``mappers`` the global mapper's are under ``"global"`` (its
+    ``times_s``: the shared extract and match, and its own map). A global mapping that
+    raises is a result: no model, the error recorded.
+    """
     import pycolmap
 
     pycolmap.set_random_seed(seed)
@@ -63,6 +100,21 @@ def run_anchor(sequence: Sequence, overlap: int = 5, max_features: int = 8192, f
         t = time.perf_counter()
         pycolmap.match_sequential(db, matching, pairing, verification, pycolmap.Device.cpu)
         times["match"] = time.perf_counter() - t
+        shared = dict(times)
+        out = {}
+        if "global" in mappers:
+            t = time.perf_counter()
+            try:
+                models = pycolmap.global_mapping(db, sequence.images_dir, Path(tmp) / "global",
+                                                 global_options(seed, num_threads))
+                error = None
+            except Exception as exc:  # a failed global mapping is a result
+                models, error = {}, f"{type(exc).__name__}: {exc}"
+            g_times = {**shared, "map": time.perf_counter() - t}
+            out["global"] = {**_evaluate(sequence, models), "times_s": g_times, "total_s": sum(g_times.values()),
+                             **({"error": error} if error else {})}
+            if "incremental" not in mappers:
+                return {**out["global"], "mapper": "global"}
         opts = pycolmap.IncrementalPipelineOptions()
         opts.num_threads = int(num_threads)
         opts.random_seed = int(seed)
@@ -77,12 +129,8 @@ def run_anchor(sequence: Sequence, overlap: int = 5, max_features: int = 8192, f
         t = time.perf_counter()
         models = pycolmap.incremental_mapping(db, sequence.images_dir, Path(tmp) / "models", opts)
         times["map"] = time.perf_counter() - t
-    best = max(models.values(), key=lambda r: r.num_reg_images(), default=None)
-    poses = mapping.camera_poses(best) if best is not None else {}
-    result = evaluation.evaluate_trajectory(sequence.names, sequence.poses, poses)
-    return {"ate_rmse_m": result["ate"]["rmse"], "rpe_trans_rmse_m": result["rpe_translation"]["rmse"],
-            "num_registered": result["num_registered"], "num_frames": result["num_frames"],
-            "num_models": len(models), "times_s": times, "total_s": sum(times.values())}
+        return {**_evaluate(sequence, models), "mapper": "incremental", "times_s": times,
+                "total_s": sum(times.values()), **out}
 
 
 def format_result(label: str, r: dict) -> str:
@@ -99,14 +147,21 @@ def main() -> None:
     parser.add_argument("--max-features", type=int, default=8192, help="SIFT cap (COLMAP default 8192)")
     parser.add_argument("--first-octave", type=int, default=-1, help="SIFT first octave (COLMAP default -1)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1, help="COLMAP threads (1: deterministic)")
+    parser.add_argument("--mappers", nargs="+", choices=MAPPERS, default=list(MAPPERS))
     args = parser.parse_args()
     print_machine()
     sequence = Sequence.load(args.sequence)
     print(f"sequence: {args.sequence}, {len(sequence.names)} frames, {sequence.camera.width}x"
           f"{sequence.camera.height}")
-    r = run_anchor(sequence, args.overlap, args.max_features, args.first_octave, args.seed)
-    print(format_result(f"plain pycolmap (SIFT {args.max_features}, first_octave {args.first_octave}, "
-                        f"sequential overlap {args.overlap})", r))
+    r = run_anchor(sequence, args.overlap, args.max_features, args.first_octave, args.seed, args.threads,
+                   args.mappers)
+    setting = f"SIFT {args.max_features}, first_octave {args.first_octave}, sequential overlap {args.overlap}"
+    for res in [r] + ([r["global"]] if "global" in r else []):
+        mapper = res.get("mapper", "global")
+        label = "incremental_mapping" if mapper == "incremental" else "global_mapping"
+        print(format_result(f"plain pycolmap {label} ({setting})", res)
+              + (f"; error: {res['error']}" if res.get("error") else ""))
 
 
 if __name__ == "__main__":

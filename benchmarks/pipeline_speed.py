@@ -36,7 +36,8 @@ Routes:
 
 ``--set`` adds Hydra overrides to every route (e.g. ``segment.onnx.input_scale=0.75``,
 ``executor.workers=1``). ``--anchor`` also runs plain pycolmap on the same frames
-(``benchmarks/colmap_anchor.py``'s defaults) in the route's process, timed the same way.
+(``benchmarks/colmap_anchor.py``'s defaults: its incremental and global mappers on one database)
+in the route's process, timed the same way.
 On a shared machine wall times are provisional: the CPU times and the load average are
 printed beside them.
 """
@@ -205,8 +206,14 @@ def print_route(r: dict) -> None:
     if "anchor" in r:
         a = r["anchor"]
         steps = ", ".join(f"{k} {v:.1f} s" for k, v in a["times_s"].items())
-        print(f"plain pycolmap on the same frames: {a['wall_s']:.1f} s wall ({steps}), {a['cpu_s']:.1f} s CPU, "
+        print(f"plain pycolmap incremental_mapping on the same frames: {a['wall_s']:.1f} s wall ({steps}), "
+              f"{a['cpu_s']:.1f} s CPU, "
               f"ATE {a['ate_rmse_m']:.4f} m, registered {a['num_registered']}/{n} in {a['num_models']} model(s)")
+        if "global" in a:
+            g = a["global"]
+            print(f"plain pycolmap global_mapping on the same database: map {g['times_s']['map']:.1f} s, "
+                  f"ATE {g['ate_rmse_m']:.4f} m, registered {g['num_registered']}/{n} in {g['num_models']} model(s)"
+                  + (f", error: {g['error']}" if g.get("error") else ""))
 
 
 def main() -> None:

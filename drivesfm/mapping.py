@@ -1,10 +1,13 @@
-"""Incremental mapping with pycolmap from our features and verified matches.
+"""Mapping with pycolmap from our features and verified matches.
 
 A COLMAP database is built in a scratch folder (the caller's ``work_dir``, e.g.
 inside the stage's temporary output, or a temporary directory) from the features
 and verified matches (one shared PINHOLE camera with the known intrinsics, held fixed),
-then ``pycolmap.incremental_mapping`` runs with initialisation settings that work
-for forward motion. The largest model is kept and written as a COLMAP binary model.
+then one of three mappers runs (``strategy``): the sequence-aware incremental mapper
+(``sequential``, drivesfm.sequential_mapping, chunked on long routes), COLMAP's
+incremental pipeline with initialisation settings that work for forward motion
+(``colmap``), or COLMAP's global mapper (``global``, drivesfm.global_mapping). The
+largest model is kept and written as a COLMAP binary model.
 """
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import chunked_mapping, sequential_mapping
+from . import chunked_mapping, global_mapping, sequential_mapping
 from .config import ConfigError, choice, integer, merge, number
 from .sequence import Camera
 
@@ -22,7 +25,8 @@ log = logging.getLogger(__name__)
 
 default_conf = {
     # sequential: frames registered in temporal order (drivesfm.sequential_mapping);
-    # colmap: COLMAP's own incremental pipeline (unordered next-image selection).
+    # colmap: COLMAP's own incremental pipeline (unordered next-image selection);
+    # global: COLMAP's global mapper (GLOMAP) on the same database (drivesfm.global_mapping).
     "strategy": "sequential",
     # COLMAP's defaults (0.95, 16 deg) find no initial pair on forward-moving
     # driving footage: the baseline between frames is along the viewing direction.
@@ -60,9 +64,13 @@ default_conf = {
     # a route longer than chunks.length frames is mapped in overlapping chunks, then merged
     # (drivesfm.chunked_mapping; sequential strategy only)
     "chunks": chunked_mapping.default_conf,
+    # options of the global strategy (drivesfm.global_mapping); it shares num_threads,
+    # min_num_matches, min_model_size and refine_intrinsics with the incremental mappers
+    "global_mapper": global_mapping.default_conf,
 }
 rules = {
-    "strategy": choice("sequential", "colmap"),
+    "strategy": choice("sequential", "colmap", "global"),
+    "global_mapper": global_mapping.rules,
     "sequential": sequential_mapping.rules,
     "chunks": chunked_mapping.rules,
     "filter_min_tri_angle": number(min=0),
@@ -182,7 +190,14 @@ def reconstruct(image_dir: Path, names: list[str], camera: Camera, features: dic
     work_dir.mkdir(parents=True, exist_ok=True)
     db_path = work_dir / "database.db"
     ids = build_database(db_path, image_dir, names, camera, features, matches)
-    if conf.strategy == "colmap":
+    if conf.strategy == "global":
+        pose_counts = None
+        if conf.global_mapper.relative_poses == "estimate":
+            pose_counts = global_mapping.write_relative_poses(db_path, camera, features, matches, ids, seed)
+        models, extra = global_mapping.run(db_path, image_dir, names, conf, seed, work_dir)
+        if pose_counts is not None:
+            extra["global"]["pairs"] = pose_counts
+    elif conf.strategy == "colmap":
         models = list(pycolmap.incremental_mapping(db_path, image_dir, work_dir / "models",
                                                    pipeline_options(conf, seed)).values())
         extra = {}

@@ -42,7 +42,7 @@ INCIDENTAL = {
     "pair": {"drivesfm/matching.py", "drivesfm/revisits.py"},
     # variants.py (labels) validates pair configs; mapping.py (pose conversion) imports the mappers
     "evaluate": {"drivesfm/variants.py", "drivesfm/pairs.py", "drivesfm/revisits.py", "drivesfm/matching.py",
-                 "drivesfm/sequential_mapping.py", "drivesfm/chunked_mapping.py"},
+                 "drivesfm/sequential_mapping.py", "drivesfm/chunked_mapping.py", "drivesfm/global_mapping.py"},
     # the refinement package's __init__ imports the height prior (refine_bundle's), which reads road points
     "refine_keypoints": {"drivesfm/road.py", "drivesfm/scale_drift.py", "drivesfm/cityscapes.py"},
     # figures and provenance: the results it reports are its declared deps

@@ -48,3 +48,14 @@ chunks:
   max_error: 0.05
   refine: junctions # after the merge: bundle adjustment around each junction (junctions) or of the whole model (global)
   junction_frames: 60
+# the global strategy's options (drivesfm.global_mapping; preset conf/mapper/global.yaml)
+global_mapper:
+  relative_poses: estimate   # fit each pair's relative pose on its verified inliers (colmap: COLMAP decomposes)
+  max_rotation_error_deg: 10.0
+  track_min_num_views: 3
+  positioning_loss_scale: 0.1
+  ba_num_iterations: 3
+  max_angular_reproj_error_deg: 1.0
+  max_normalized_reproj_error: 0.01
+  min_tri_angle_deg: 1.0
+  retriangulation: true
