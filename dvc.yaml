@@ -305,6 +305,34 @@ stages:
         - timings/evaluate@${key}.json:
             cache: false
 
+  # The rerun recording of a variant (open it: `rerun reports/<variant>.rrd`); drivesfm/view.py.
+  # No stage depends on it: the report links the recordings by name.
+  view:
+    foreach: ${variants}
+    do:
+      cmd: python -m stages.view ${key}
+      deps:
+        - stages/view.py
+        - drivesfm/view.py
+        - drivesfm/cityscapes.py
+        - data/sequence
+        - data/masks
+        - features/all
+        - features/moving
+        - models/refined/${key}
+        - road/${key}
+        - eval/${key}/trajectory.txt
+        - eval/${key}/frames.csv
+      params:
+        - view
+        - variants.${key}.label
+        - variants.${key}.keypoints
+      outs:
+        - reports/${key}.rrd
+      metrics:
+        - timings/view@${key}.json:
+            cache: false
+
   report:
     cmd: python -m stages.report
     deps:
@@ -333,6 +361,7 @@ stages:
           - temporal
           - evaluation
           - report
+          - view
     outs:
       - reports/report.md:
           cache: false

@@ -234,6 +234,11 @@ road:
     huber: 0.03
     prior: 0.001
     iterations: 10
+view:
+  enabled: true
+  image_scale: 1.0
+  image_format: jpeg
+  jpeg_quality: 85
 variants:
   baseline:
     label: Baseline

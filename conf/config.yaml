@@ -8,6 +8,7 @@ defaults:
   - mapper: forward
   - refine: default
   - road: default
+  - view: default  # the rerun recording per variant (reports/<variant>.rrd)
   - variants: ablation
   - executor: local  # where per-frame/per-pair work runs; changes no result
   - _self_

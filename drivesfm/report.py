@@ -24,7 +24,7 @@ default_conf = {
 }
 
 PACKAGES = ("pycolmap", "numpy", "scipy", "opencv-python-headless", "onnxruntime", "evo",
-            "dvc", "hydra-core", "pandas", "matplotlib", "plyfile")
+            "dvc", "hydra-core", "pandas", "matplotlib", "plyfile", "rerun-sdk")
 
 
 def pyplot():
@@ -445,3 +445,23 @@ def versions() -> dict[str, str]:
     except (OSError, subprocess.SubprocessError):
         out["git commit"] = "unknown"
     return out
+
+
+def recording_lines(variants: list[str], labels: dict[str, str], enabled: bool) -> list[str]:
+    """Markdown lines linking each variant's rerun recording (stage ``view@<variant>``,
+    ``reports/<variant>.rrd``, beside this report) and the command that opens it."""
+    if not variants:
+        return []
+    first = variants[-1] if "semantic" not in variants else "semantic"
+    lines = ["## Recordings (rerun)", "",
+             "Each variant's run as a [rerun](https://rerun.io) recording, scrubbable in time (timeline "
+             "`frame`, and `time` where the dataset has timestamps): the frame with its segmentation, "
+             "dynamic mask and keypoints (kept / dropped as dynamic / dropped as moving), the estimated "
+             "camera and its path against the ground truth's, the per-frame ATE, the model's points and "
+             "the road surface. Open one with the `rerun` command of the pinned rerun-sdk "
+             "(in `.venv`):", "", "```bash", f"rerun reports/{first}.rrd", "```", ""]
+    if not enabled:
+        lines += ["`view.enabled` is false: the recordings hold only a note (`-S view.enabled=true` "
+                  "records the frames, cameras and points).", ""]
+    lines += [f"- {labels.get(v, v)}: [`{v}.rrd`]({v}.rrd)" for v in variants]
+    return lines + [""]

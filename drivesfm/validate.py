@@ -32,6 +32,7 @@ GROUPS = {
     "variants": "drivesfm.variants",
     "evaluation": "drivesfm.evaluation",
     "report": "drivesfm.report",
+    "view": "drivesfm.view",
     "executor": "drivesfm.executor",
 }
 

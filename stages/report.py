@@ -161,6 +161,7 @@ def main(params, args):
         lines += ["Green: kept keypoints; red: dropped (policy all); with policy moving, cyan "
                   "circles: dynamic-class keypoints kept as static, red crosses: dropped as moving, "
                   "orange: dropped as unsure.", "", f"![masking](figures/{mask_fig})", ""]
+    lines += report.recording_lines(variants, labels, params.view.enabled)
     lines += ["## Provenance", "", "| Package | Version |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in report.versions().items()]
     lines += ["", "<details><summary>params.yaml</summary>", "", "```yaml",

@@ -51,6 +51,15 @@ def sh(cmd: list[str], cwd: Path, check: bool = True, **extra_env: str) -> subpr
     return proc
 
 
+def read_recording(path: Path):
+    """(per-frame table, static table) of a rerun recording, through rerun's own dataframe API."""
+    from rerun.chunk import RrdReader
+
+    store = RrdReader(path).stream().collect()
+    return (store.reader(index="frame").to_arrow_table().to_pandas(),
+            store.reader(index=None).to_arrow_table().to_pandas())
+
+
 def ran_stages(output: str) -> set[str]:
     return set(re.findall(r"Running stage '([^']+)'", output))
 
@@ -139,7 +148,7 @@ def test_repro_writes_report_and_finite_metrics(workspace):
     log = (workspace / "repro.log").read_text()
     variants = ["baseline", "temporal", "semantic", "moving"]
     expected = {"download", "segment", "extract", "mask_keypoints", "moving_keypoints", "report"} | {
-        f"{s}@{v}" for s in ("pair", "match", "map", "road", "evaluate") for v in variants}
+        f"{s}@{v}" for s in ("pair", "match", "map", "road", "evaluate", "view") for v in variants}
     assert expected <= ran_stages(log)
     report = (workspace / "reports" / "report.md").read_text()
     for label in ("Baseline", "+temporal", "+temporal+semantic", "+temporal+semantic (moving)"):
@@ -173,6 +182,22 @@ def test_repro_writes_report_and_finite_metrics(workspace):
         else:
             assert m["ate_se3_road_scale_rmse_m"] is not None and m["road_scale_error_pct"] is not None
             assert (workspace / "road" / v / "surface.ply").stat().st_size > 1000
+    # one rerun recording per variant, linked from the report, read back with rerun's dataframe API
+    assert "rerun reports/semantic.rrd" in report
+    for v in variants:
+        assert f"[`{v}.rrd`]({v}.rrd)" in report
+        m = json.loads((workspace / "metrics" / f"{v}.json").read_text())
+        frames, static = read_recording(workspace / "reports" / f"{v}.rrd")
+        assert len(frames) == TINY["num_frames"]
+        assert frames["/world/camera/image:EncodedImage:blob"].notna().sum() == TINY["num_frames"]
+        assert frames["/world/camera/image/segmentation:SegmentationImage:buffer"].notna().sum() == TINY["num_frames"]
+        assert frames["/world/camera:Transform3D:translation"].notna().sum() == m["num_registered"]
+        assert frames["/plots/ate:Scalars:scalars"].notna().sum() == m["num_evaluated"]
+        assert frames["/world/camera/image/keypoints:Points2D:positions"].notna().sum() == TINY["num_frames"]
+        points = static["/world/points:Points3D:positions"][0]
+        import pycolmap
+        assert len(points) == pycolmap.Reconstruction(str(workspace / "models" / "refined" / v / "sparse")).num_points3D()
+        assert "/world/path/ground_truth:LineStrips3D:strips" in static.columns
     pairs = {v: json.loads((workspace / "metrics" / f"{v}.json").read_text())["num_pairs"]
              for v in variants}
     n = TINY["num_frames"]
@@ -218,7 +243,7 @@ def test_a_road_param_reruns_only_what_reads_it(workspace):
     proc = dvc("exp", "run", "-S", "road.min_road_points=20", cwd=workspace)
     try:
         variants = ("baseline", "temporal", "semantic", "moving")
-        expected = {f"{s}@{v}" for s in ("road", "evaluate") for v in variants} | {"report"}
+        expected = {f"{s}@{v}" for s in ("road", "evaluate", "view") for v in variants} | {"report"}
         assert ran_stages(proc.stdout + proc.stderr) == expected
         after = json.loads(metrics.read_text())["road_scale_reason"]
         assert after != before and "frames with a road plane" in after, after
@@ -236,7 +261,7 @@ def test_a_bundle_adjustment_param_reaches_only_what_reads_it(workspace):
         # and the report, which states each variant's refinement
         assert changed == {f"refine_bundle@{v}" for v in variants} | {"report"}, changed
         proc = dvc("repro", "--dry", "--force-downstream", cwd=workspace)
-        expected = {f"{s}@{v}" for s in ("refine_bundle", "road", "evaluate") for v in variants} | {"report"}
+        expected = {f"{s}@{v}" for s in ("refine_bundle", "road", "evaluate", "view") for v in variants} | {"report"}
         assert ran_stages(proc.stdout + proc.stderr) == expected
     finally:
         restore(workspace)
@@ -355,9 +380,22 @@ def test_no_ground_truth_and_nothing_registered_are_reported(workspace, tmp_path
     m = json.loads((ws / "metrics" / "temporal.json").read_text())
     assert m["num_registered"] == 0 and m["ate_rmse_m"] is None and m["num_models"] == 0
     assert m["road_scale"] is None and m["road_scale_reason"] == "no reconstruction"
+    stage(ws, "view", "temporal", params=params)  # no model: the frames and masks, and a note saying so
+    frames, static = read_recording(ws / "reports" / "temporal.rrd")
+    assert frames["/world/camera/image:EncodedImage:blob"].notna().sum() == TINY["num_frames"]
+    assert frames["/world/camera/image/dynamic_mask:SegmentationImage:buffer"].notna().sum() == TINY["num_frames"]
+    assert "/world/camera:Transform3D:translation" not in frames.columns
+    assert "No model: models/refined/temporal has no model" in static["/notes:TextDocument:text"][0][0]
     (ws / "data" / "sequence" / "poses.txt").write_text("")
     for v in ("baseline", "semantic"):
         stage(ws, "evaluate", v)
+        stage(ws, "view", v)  # no ground truth: the estimate in its model frame, no ground-truth path or ATE
+    frames, static = read_recording(ws / "reports" / "semantic.rrd")
+    m = json.loads((ws / "metrics" / "semantic.json").read_text())
+    assert frames["/world/camera:Transform3D:translation"].notna().sum() == m["num_registered"] > 0
+    assert "/world/path/ground_truth:LineStrips3D:strips" not in static.columns
+    assert "/plots/ate:Scalars:scalars" not in frames.columns
+    assert "No ground truth" in static["/notes:TextDocument:text"][0][0]
     stage(ws, "report")
     assert json.loads((ws / "metrics" / "semantic.json").read_text())["num_with_gt"] == 0
     assert "| +temporal | — |" in _report_lines(ws, "+temporal")
@@ -398,7 +436,7 @@ def test_changing_the_window_reruns_only_the_windowed_variants(workspace):
         assert changed == {f"{s}@{v}" for s in ("pair", "match") for v in variants} | {"report"}, changed
         proc = dvc("repro", "--dry", "--force-downstream", cwd=workspace)
         ran = ran_stages(proc.stdout + proc.stderr)
-        chain = ("pair", "match", "refine_keypoints", "map", "refine_bundle", "road", "evaluate")
+        chain = ("pair", "match", "refine_keypoints", "map", "refine_bundle", "road", "evaluate", "view")
         stage_names = set(yaml.safe_load((workspace / "dvc.yaml").read_text())["stages"])
         windowed = {f"{s}@{v}" for v in variants for s in chain if s in stage_names}
         assert ran == windowed | {"report"}, ran
@@ -522,7 +560,8 @@ def test_own_frames_without_ground_truth_run_to_a_report(workspace, tmp_path):
                    "-S", f"dataset.camera.intrinsics=[{c.fx},{c.fy},{c.cx},{c.cy}]",
                    "-S", "dataset.camera_height=1.6", "-S", "segment=labels",
                    "-S", "~variants.baseline", "-S", "~variants.moving"], workspace)
-        assert {"download", "report", "evaluate@temporal", "evaluate@semantic"} <= ran_stages(proc.stdout + proc.stderr)
+        assert {"download", "report", "evaluate@temporal", "evaluate@semantic", "view@temporal",
+                "view@semantic"} <= ran_stages(proc.stdout + proc.stderr)
         report = (workspace / "reports" / "report.md").read_text()
         assert "Dataset: **images**" in report and "(0 with ground truth)" in report
         assert "No ground truth: no ATE." in report and "| Method | ATE (m) |" not in report
