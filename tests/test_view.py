@@ -13,14 +13,13 @@ import numpy as np
 import pycolmap
 import pytest
 from omegaconf import OmegaConf
+from rerun import chunk as rr_chunk
 from scipy.spatial.transform import Rotation
 
 from drivesfm import view
 from drivesfm.config import ConfigError, merge
 from drivesfm.sequence import Camera
 from drivesfm.validate import GROUPS
-
-rr_chunk = pytest.importorskip("rerun.chunk")
 
 W, H = 96, 48
 SIM = view.Similarity(2.5, Rotation.from_euler("xyz", [10, -30, 5], degrees=True).as_matrix(),
