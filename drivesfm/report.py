@@ -136,6 +136,36 @@ def camera_lines(data_summary: dict, camera, metrics: list[dict]) -> list[str]:
     return lines + [""]
 
 
+def frame_spans(names: list[str], order: list[str], limit: int = 8) -> str:
+    """``000010.png, 000020.png-000024.png`` for frames (in ``order``), runs joined, at most ``limit`` runs."""
+    index = {n: i for i, n in enumerate(order)}
+    idx = sorted(index[n] for n in names if n in index)
+    runs: list[list[int]] = []
+    for i in idx:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    text = [order[a] if a == b else f"{order[a]}–{order[b]}" for a, b in runs[:limit]]
+    return ", ".join(text) + (f" and {len(runs) - limit} more runs" if len(runs) > limit else "")
+
+
+def unregistered_lines(metrics: list[dict], names: list[str]) -> list[str]:
+    """One line per variant that left frames out: which, and which of them had no verified match."""
+    lines = []
+    for m in metrics:
+        missing = m.get("unregistered_frames") or []
+        if not missing:
+            continue
+        line = f"- {m['label']}: {len(missing)} frame(s) not registered: {frame_spans(missing, names)}"
+        unmatched = m.get("unmatched_frames") or []
+        if unmatched:
+            line += f"; without any verified match (no features: black, blurred, featureless): " \
+                    f"{frame_spans(unmatched, names)}"
+        lines.append(line + ".")
+    return lines
+
+
 def no_scale_lines(metrics: list[dict]) -> list[str]:
     """One line per variant without a road scale, saying why."""
     return [f"- {m['label']}: no scale: {m.get('road_scale_reason') or 'no road result'}."
@@ -432,8 +462,24 @@ def printed_params(params: dict) -> dict:
     return {k: v for k, v in params.items() if k not in UNPRINTED_PARAMS}
 
 
+def cpu_model() -> str:
+    """CPU model name from /proc/cpuinfo (platform.processor() is empty on many Linux systems), with its
+    widest SIMD: stages after matching round differently on AVX2 and AVX-512 CPUs (docs/architecture.md)."""
+    name, flags = platform.processor() or "?", set()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name") and name in ("?", platform.processor()):
+                name = line.split(":", 1)[1].strip()
+            elif line.startswith("flags") and not flags:
+                flags = set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    simd = next((f for f in ("avx512f", "avx2", "avx", "sse4_2") if f in flags), None)
+    return name + (f" ({simd.upper().replace('512F', '-512')})" if simd else "")
+
+
 def versions() -> dict[str, str]:
-    out = {"python": platform.python_version(), "platform": platform.platform()}
+    out = {"python": platform.python_version(), "platform": platform.platform(), "cpu": cpu_model()}
     for pkg in PACKAGES:
         try:
             out[pkg] = importlib.metadata.version(pkg)

@@ -121,6 +121,8 @@ def main(params, args):
                   "frames, and the time per variant.", "",
                   report.markdown_table(report.no_gt_table_rows(metrics)), "",
                   "### The variants against each other", "", *report.cross_ate_lines(cross, labels, units)]
+    lines += report.unregistered_lines(metrics, sequence.names) + (
+        [""] if report.unregistered_lines(metrics, sequence.names) else [])
     lines += report.no_scale_lines(metrics) + ([""] if report.no_scale_lines(metrics) else [])
     lines += report.no_drift_lines(metrics) + ([""] if report.no_drift_lines(metrics) else [])
     reference = getattr(datasets.dataset_module(params.dataset.name), "reference_results", None)

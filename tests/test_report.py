@@ -127,3 +127,13 @@ def test_camera_lines_say_where_the_intrinsics_came_from():
     assert lines[0].startswith("Camera: 1226x370, fx = 702.35") and "self-calibration" in lines[0]
     assert "from 57 frame pairs" in lines[0] and lines[1] == "Focal length fx of each final model (px): +temporal 705.10."
     assert report.camera_lines({}, cam, []) == []
+
+
+def test_unregistered_frames_are_named_in_runs():
+    names = [f"{i:06d}.png" for i in range(30)]
+    metrics = [{"label": "+temporal", "unregistered_frames": [names[10], names[20], names[21], names[22]],
+                "unmatched_frames": [names[10]]}, {"label": "Baseline", "unregistered_frames": []}]
+    assert report.unregistered_lines(metrics, names) == [
+        "- +temporal: 4 frame(s) not registered: 000010.png, 000020.png–000022.png; without any verified "
+        "match (no features: black, blurred, featureless): 000010.png."]
+    assert report.frame_spans(names[::2], names, limit=3) == "000000.png, 000002.png, 000004.png and 12 more runs"
