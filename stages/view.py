@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 import h5py
+import numpy as np
 import pandas as pd
 
 from drivesfm import artifacts, view
@@ -59,7 +60,7 @@ def main(params, args):
         image=lambda n: read_image(sequence.image_path(n), grayscale=False),
         labels=lambda n: read_label_image(artifacts.LABELS / n) if (artifacts.LABELS / n).is_file() else None,
         mask=lambda n: artifacts.read_mask(artifacts.MASKS / n) if (artifacts.MASKS / n).is_file() else None,
-        keypoints=lambda n: keypoints[n],
+        keypoints=lambda n: keypoints.get(n, np.zeros((0, 2), np.float32)),  # a frame without features
         times=read_times(artifacts.SEQUENCE / "times.txt"),
         gt=sequence.poses,
         road_scale=road.get("scale"))
