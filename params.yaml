@@ -127,7 +127,10 @@ mapper:
     max_angular_reproj_error_deg: 1.0
     max_normalized_reproj_error: 0.01
     min_tri_angle_deg: 1.0
-    retriangulation: true
+    retriangulation: false
+    refine_focal_length: true
+    refine_principal_point: false
+    restore_camera: false
 refine:
   enabled: true
   dense_features:

@@ -10,8 +10,10 @@ matcher with ``overlap`` = K and quadratic overlap off (the same +-K window as t
 ``window`` pairs here), then both of pycolmap's mappers on that one database: the
 incremental mapper with the driving initialisation settings this project uses
 (``init_max_forward_motion`` 1.0, ``init_min_tri_angle`` 4) and the global mapper
-(``pycolmap.global_mapping``, GLOMAP, ``GlobalPipelineOptions()`` as they come), each
-with the known intrinsics held fixed, the seed and the thread count given; then
+(``pycolmap.global_mapping``, GLOMAP, ``GlobalPipelineOptions()`` as they come, which
+refine the focal length from the known one; ``--global-fixed-intrinsics`` holds it), the
+incremental one with the known intrinsics held fixed, both with the seed and the thread
+count given; then
 evaluates each one's largest model with the project's evaluation (Sim(3)-aligned ATE,
 evo). Prints the machine, and per mapper ATE, registered frames, models and the time of
 each step (extraction and matching are shared; ``--mappers`` picks one of them). Everything else is COLMAP's default
@@ -38,8 +40,9 @@ from drivesfm.sequence import Sequence  # noqa: E402
 MAPPERS = ("incremental", "global")
 
 
-def global_options(seed: int, num_threads: int):
-    """``GlobalPipelineOptions()`` as they come, but the seed, the threads, the CPU and the intrinsics held."""
+def global_options(seed: int, num_threads: int, fix_intrinsics: bool = False):
+    """``GlobalPipelineOptions()`` as they come (its BA refines the focal length from the camera's
+    prior), but the seed, the threads and the CPU; ``fix_intrinsics`` holds the camera."""
     import pycolmap
 
     opts = pycolmap.GlobalPipelineOptions()
@@ -49,7 +52,8 @@ def global_options(seed: int, num_threads: int):
     m.num_threads, m.random_seed = int(num_threads), int(seed)
     m.global_positioning.use_gpu = False
     ba = m.bundle_adjustment
-    ba.refine_focal_length = ba.refine_principal_point = ba.refine_extra_params = False
+    if fix_intrinsics:
+        ba.refine_focal_length = ba.refine_principal_point = ba.refine_extra_params = False
     ba.ceres.use_gpu = False
     return opts
 
@@ -64,7 +68,7 @@ def _evaluate(sequence: Sequence, models: dict) -> dict:
 
 
 def run_anchor(sequence: Sequence, overlap: int = 5, max_features: int = 8192, first_octave: int = -1,
-               seed: int = 0, num_threads: int = 1, mappers=MAPPERS) -> dict:
+               seed: int = 0, num_threads: int = 1, mappers=MAPPERS, global_fixed_intrinsics: bool = False) -> dict:
     """Plain pycolmap (extract, sequential match, then each mapper) on ``sequence``; metrics and times.
 
     The incremental mapper's metrics are the top-level keys (``times_s``: extract, match,
@@ -106,7 +110,7 @@ def run_anchor(sequence: Sequence, overlap: int = 5, max_features: int = 8192, f
             t = time.perf_counter()
             try:
                 models = pycolmap.global_mapping(db, sequence.images_dir, Path(tmp) / "global",
-                                                 global_options(seed, num_threads))
+                                                 global_options(seed, num_threads, global_fixed_intrinsics))
                 error = None
             except Exception as exc:  # a failed global mapping is a result
                 models, error = {}, f"{type(exc).__name__}: {exc}"
@@ -149,13 +153,15 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="COLMAP threads (1: deterministic)")
     parser.add_argument("--mappers", nargs="+", choices=MAPPERS, default=list(MAPPERS))
+    parser.add_argument("--global-fixed-intrinsics", action="store_true",
+                        help="hold the camera in the global mapper's BA (COLMAP refines the focal length)")
     args = parser.parse_args()
     print_machine()
     sequence = Sequence.load(args.sequence)
     print(f"sequence: {args.sequence}, {len(sequence.names)} frames, {sequence.camera.width}x"
           f"{sequence.camera.height}")
     r = run_anchor(sequence, args.overlap, args.max_features, args.first_octave, args.seed, args.threads,
-                   args.mappers)
+                   args.mappers, args.global_fixed_intrinsics)
     setting = f"SIFT {args.max_features}, first_octave {args.first_octave}, sequential overlap {args.overlap}"
     for res in [r] + ([r["global"]] if "global" in r else []):
         mapper = res.get("mapper", "global")

@@ -1,8 +1,9 @@
 """Global mapping (``mapper.strategy: global``): pycolmap 4's global mapper (GLOMAP inside COLMAP).
 
 It runs on the variant's own COLMAP database (its keypoints, its window or exhaustive
-pairs, its masks, its verified matches; :func:`drivesfm.mapping.build_database`), the
-shared PINHOLE camera held fixed, seeded. The global mapper needs a relative pose per
+pairs, its masks, its verified matches; :func:`drivesfm.mapping.build_database`), with
+the shared PINHOLE camera's known intrinsics as the start (its BA refines the focal
+length by default, ``refine_focal_length``: measured, holding it cost 3x), seeded. The global mapper needs a relative pose per
 image pair for its rotation averaging and its view-graph filter; the matches artifact
 keeps the verified inliers only, so (``relative_poses: estimate``, the default) the
 pair's geometry is fitted again on its own inliers (seeded RANSAC, essential matrix or
@@ -44,8 +45,17 @@ default_conf = {
     "max_angular_reproj_error_deg": 1.0,
     "max_normalized_reproj_error": 0.01,
     "min_tri_angle_deg": 1.0,
-    # retriangulation after the BA rounds (COLMAP's default on)
-    "retriangulation": True,
+    # retriangulation after the BA rounds (COLMAP: on; off measured better on KITTI 07, 0.187 -> 0.133 m)
+    "retriangulation": False,
+    # the global BA refines the focal length (COLMAP's default), starting from the known one;
+    # held fixed, the global models of KITTI 07 were 3x worse (docs/architecture.md)
+    "refine_focal_length": True,
+    "refine_principal_point": False,
+    # write the model with the known intrinsics put back (poses and points as mapped): the
+    # refined focal length (KITTI 07: fx 685, fy 676 px for 707) stretches the model's
+    # heights against its lengths, 6 % off the road scale; put back, the road scale is right
+    # (-2.1 %) but the refined trajectory worse (0.208 against 0.190 m, docs/architecture.md)
+    "restore_camera": False,
 }
 rules = {
     "relative_poses": choice("estimate", "colmap"),
@@ -61,7 +71,8 @@ rules = {
 
 def pipeline_options(conf, seed: int, image_names: list[str] | None = None):
     """``pycolmap.GlobalPipelineOptions`` from the mapper config ``conf`` (its ``global_mapper``
-    keys, and ``num_threads``, ``min_num_matches``, ``min_model_size``, ``refine_intrinsics``)."""
+    keys, and ``num_threads``, ``min_num_matches``, ``min_model_size``; ``refine_intrinsics``
+    refines focal length and principal point whatever ``global_mapper`` says)."""
     import pycolmap
 
     g = conf.global_mapper
@@ -86,8 +97,8 @@ def pipeline_options(conf, seed: int, image_names: list[str] | None = None):
     gp.min_num_view_per_track = int(g.track_min_num_views)
     m.track_min_num_views_per_track = int(g.track_min_num_views)
     ba = m.bundle_adjustment
-    ba.refine_focal_length = bool(conf.refine_intrinsics)
-    ba.refine_principal_point = bool(conf.refine_intrinsics)
+    ba.refine_focal_length = bool(conf.refine_intrinsics or g.refine_focal_length)
+    ba.refine_principal_point = bool(conf.refine_intrinsics or g.refine_principal_point)
     ba.refine_extra_params = False
     ba.ceres.use_gpu = False
     ba.ceres.solver_options.num_threads = threads
@@ -147,8 +158,11 @@ def write_relative_poses(db_path: Path, camera, features: dict[str, dict], match
     return counts
 
 
-def run(db_path: Path, image_dir: Path, names: list[str], conf, seed: int, work_dir: Path):
-    """The global mapper on the database; returns (models, statistics for the map summary)."""
+def run(db_path: Path, image_dir: Path, names: list[str], conf, seed: int, work_dir: Path,
+        known_params=None):
+    """The global mapper on the database; returns (models, statistics for the map summary).
+
+    ``known_params``: the camera's known (fx, fy, cx, cy), put back with ``restore_camera``."""
     import pycolmap
 
     extra = {"global": {"relative_poses": conf.global_mapper.relative_poses}}
@@ -167,5 +181,12 @@ def run(db_path: Path, image_dir: Path, names: list[str], conf, seed: int, work_
     if models:
         best = max(models, key=lambda r: (r.num_reg_images(), r.num_points3D()))
         registered = {img.name for img in best.images.values() if img.has_pose}
+        extra["global"]["cameras"] = [[round(float(v), 3) for v in c.params] for c in best.cameras.values()]
+        if conf.global_mapper.restore_camera and known_params is not None:
+            for model in models:
+                for cam in model.cameras.values():
+                    cam.params = list(known_params)
+                model.update_point_3d_errors()
+            extra["global"]["restored_camera"] = True
     extra["unregistered_frames"] = [i for i, n in enumerate(names) if n not in registered]
     return models, extra

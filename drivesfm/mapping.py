@@ -194,7 +194,8 @@ def reconstruct(image_dir: Path, names: list[str], camera: Camera, features: dic
         pose_counts = None
         if conf.global_mapper.relative_poses == "estimate":
             pose_counts = global_mapping.write_relative_poses(db_path, camera, features, matches, ids, seed)
-        models, extra = global_mapping.run(db_path, image_dir, names, conf, seed, work_dir)
+        models, extra = global_mapping.run(db_path, image_dir, names, conf, seed, work_dir,
+                                           known_params=(camera.fx, camera.fy, camera.cx, camera.cy))
         if pose_counts is not None:
             extra["global"]["pairs"] = pose_counts
     elif conf.strategy == "colmap":

@@ -60,4 +60,7 @@ global_mapper:
   max_angular_reproj_error_deg: 1.0
   max_normalized_reproj_error: 0.01
   min_tri_angle_deg: 1.0
-  retriangulation: true
+  retriangulation: false          # COLMAP retriangulates after its BA; off measured better (KITTI 07)
+  refine_focal_length: true      # the global BA refines the focal length from the known one (held: 3x worse on KITTI 07)
+  refine_principal_point: false
+  restore_camera: false          # put the known intrinsics back into the model after mapping (road scale right, ATE worse)
