@@ -1,4 +1,4 @@
-"""The camera of a user's own frames: given intrinsics, a field of view, or a focal length estimated from the frames.
+"""The camera of a user's own frames: given, from a field of view, or its focal length estimated from the frames.
 
 A dashcam or phone video rarely comes with a calibration. Three ways in, in this order:
 

@@ -171,8 +171,9 @@ class RoadResult:
     @classmethod
     def without_model(cls, names: list[str], camera_height: float, reason: str = "no reconstruction"):
         """The result for a variant whose mapping failed: no frame, no scale."""
-        return cls(check_camera_height(camera_height, allow_none=True), [unregistered_row(n) for n in names], 0, 0,
-                   reason=reason, surface_reason="no scale", drift_summary={"applied": False, "reason": "no scale"})
+        return cls(check_camera_height(camera_height, allow_none=True), [unregistered_row(n) for n in names],
+                   0, 0, reason=reason, surface_reason="no scale",
+                   drift_summary={"applied": False, "reason": "no scale"})
 
     def frames_table(self) -> list[dict]:
         """One row per frame with every column of ``frames.csv`` (:data:`drivesfm.artifacts.ROAD_COLUMNS`;

@@ -17,7 +17,7 @@ from drivesfm.io import InputError, sha256_of
 from drivesfm.sequence import Sequence
 from drivesfm.validate import validate_params
 
-from conftest import KITTI_ODOMETRY, needs_kitti_odometry
+from conftest import KITTI_ODOMETRY
 
 W, H = 160, 96
 

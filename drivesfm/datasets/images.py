@@ -5,8 +5,8 @@ they are, byte for byte; other frames are decoded and stored as PNG. Timestamps,
 given, are one per frame: a file of ``<seconds>`` lines in frame order, or of
 ``<file name> <seconds>`` lines. ``labels``, optional: a folder of per-pixel Cityscapes
 trainIds (8-bit PNG, one per frame, the frame's name with ``.png``), e.g. annotations or
-another network's output; ``segment=labels`` then masks with them instead of a network. Camera, ground truth and the stored frames:
-:mod:`drivesfm.datasets.own_drive`.
+another network's output; ``segment=labels`` then masks with them instead of a network.
+Camera, ground truth and the stored frames: :mod:`drivesfm.datasets.own_drive`.
 """
 from __future__ import annotations
 

@@ -36,7 +36,7 @@ from ..config import (ConfigError, Rule, boolean, choice, integer, list_of, merg
                       to_dict)
 from ..io import InputError, check_png_complete, png_header, read_image, read_label_image, sha256_of, write_png
 from ..progress import progress
-from ..sequence import Camera, check_pose, parse_numbers, read_number_lines, write_sequence_meta
+from ..sequence import Camera, check_pose, read_number_lines, write_sequence_meta
 from .download import DownloadError, NotAnArchive, extract_members, fetch, url_filename
 from ..calibration import check_intrinsics, read_calib_matrix
 from .kitti_odometry import frame_range

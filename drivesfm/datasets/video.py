@@ -48,7 +48,8 @@ def check_conf(conf, where: str = "dataset") -> None:
 def describe(conf) -> str:
     """``video drive.mp4, 0-12.5 s, stride 2`` (see :func:`drivesfm.datasets.describe`)."""
     end = "end" if conf["end"] is None else f"{conf['end']:g}"
-    rate = f", {conf['fps']:g} fps" if conf["fps"] else (f", stride {conf['stride']}" if conf["stride"] != 1 else "")
+    stride = f", stride {conf['stride']}" if conf["stride"] != 1 else ""
+    rate = f", {conf['fps']:g} fps" if conf["fps"] else stride
     return f"video {Path(str(conf['path'])).name}, {conf['start']:g}-{end} s{rate}"
 
 
