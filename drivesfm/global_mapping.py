@@ -56,6 +56,9 @@ default_conf = {
     # heights against its lengths, 6 % off the road scale; put back, the road scale is right
     # (-2.1 %) but the refined trajectory worse (0.208 against 0.190 m, docs/architecture.md)
     "restore_camera": False,
+    # one focal length for x and y (a SIMPLE_PINHOLE camera where fx = fy): refined separately,
+    # KITTI's fy ended 12 % (06) and 4.5 % (07) short, fx 1 % and 3 %
+    "shared_focal": False,
 }
 rules = {
     "relative_poses": choice("estimate", "colmap"),
@@ -185,7 +188,8 @@ def run(db_path: Path, image_dir: Path, names: list[str], conf, seed: int, work_
         if conf.global_mapper.restore_camera and known_params is not None:
             for model in models:
                 for cam in model.cameras.values():
-                    cam.params = list(known_params)
+                    cam.params = list(known_params) if len(cam.params) == 4 else \
+                        [(known_params[0] + known_params[1]) / 2, *known_params[2:]]
                 model.update_point_3d_errors()
             extra["global"]["restored_camera"] = True
     extra["unregistered_frames"] = [i for i, n in enumerate(names) if n not in registered]

@@ -104,14 +104,22 @@ def load_conf(conf=None, where: str = "mapper"):
 
 
 def build_database(db_path: Path, image_dir: Path, names: list[str], camera: Camera,
-                   features: dict[str, dict], matches: dict[tuple[str, str], dict]) -> dict[str, int]:
-    """Create a COLMAP database; returns image name -> image id."""
+                   features: dict[str, dict], matches: dict[tuple[str, str], dict],
+                   shared_focal: bool = False) -> dict[str, int]:
+    """Create a COLMAP database; returns image name -> image id.
+
+    ``shared_focal``: a SIMPLE_PINHOLE camera (one focal length, the mean of fx and fy) where
+    fx and fy agree to 0.1 %, so that a mapper refining the focal length keeps square pixels."""
     import pycolmap
 
     pycolmap.Database.open(db_path).close()  # creates the schema
     reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "PINHOLE"
-    reader.camera_params = ",".join(f"{p:.10g}" for p in (camera.fx, camera.fy, camera.cx, camera.cy))
+    if shared_focal and abs(camera.fx - camera.fy) <= 1e-3 * camera.fx:
+        reader.camera_model = "SIMPLE_PINHOLE"
+        reader.camera_params = ",".join(f"{p:.10g}" for p in ((camera.fx + camera.fy) / 2, camera.cx, camera.cy))
+    else:
+        reader.camera_model = "PINHOLE"
+        reader.camera_params = ",".join(f"{p:.10g}" for p in (camera.fx, camera.fy, camera.cx, camera.cy))
     pycolmap.import_images(db_path, image_dir, pycolmap.CameraMode.SINGLE, names, reader)
     with pycolmap.Database.open(db_path) as db:
         ids = {img.name: img.image_id for img in db.read_all_images()}
@@ -189,7 +197,8 @@ def reconstruct(image_dir: Path, names: list[str], camera: Camera, features: dic
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
     db_path = work_dir / "database.db"
-    ids = build_database(db_path, image_dir, names, camera, features, matches)
+    shared_focal = conf.strategy == "global" and conf.global_mapper.shared_focal
+    ids = build_database(db_path, image_dir, names, camera, features, matches, shared_focal)
     if conf.strategy == "global":
         pose_counts = None
         if conf.global_mapper.relative_poses == "estimate":

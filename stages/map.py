@@ -1,4 +1,4 @@
-"""Stage ``map@<variant>``: incremental mapping -> ``models/mapped/<variant>``.
+"""Stage ``map@<variant>``: mapping (``mapper.strategy``: sequential, colmap or global) -> ``models/mapped/<variant>``.
 
 Maps with the (refined) keypoints of ``features/refined/<variant>``. Writes the
 largest model as a COLMAP binary model in ``models/mapped/<variant>/sparse``

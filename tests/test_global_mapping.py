@@ -90,6 +90,18 @@ def test_the_known_camera_held_or_put_back(short_street, keys):
     assert result["ate"]["rmse"] < 0.05, result["ate"]
 
 
+def test_shared_focal_keeps_one_focal_length(short_street):
+    image_dir, names, poses, feats, matches = short_street
+    rec, stats = mapping.reconstruct(image_dir, names, CAMERA, feats, matches,
+                                     {**GLOBAL, "global_mapper": {"shared_focal": True, "restore_camera": True}})
+    assert stats["num_registered"] == NUM_FRAMES
+    cam = next(iter(rec.cameras.values()))
+    assert cam.model.name == "SIMPLE_PINHOLE" and len(stats["global"]["cameras"][0]) == 3
+    np.testing.assert_allclose(cam.params, [CAMERA.fx, CAMERA.cx, CAMERA.cy])  # put back
+    result = evaluation.evaluate_trajectory(names, poses, mapping.camera_poses(rec))
+    assert result["ate"]["rmse"] < 0.05, result["ate"]
+
+
 def test_relative_poses_written_for_the_global_mapper_match_the_ground_truth(short_street, tmp_path):
     import pycolmap
 
