@@ -131,7 +131,7 @@ mapper:
     refine_focal_length: true
     refine_principal_point: false
     restore_camera: false
-    shared_focal: false
+    shared_focal: true
 refine:
   enabled: true
   dense_features:

@@ -57,8 +57,9 @@ default_conf = {
     # (-2.1 %) but the refined trajectory worse (0.208 against 0.190 m, docs/architecture.md)
     "restore_camera": False,
     # one focal length for x and y (a SIMPLE_PINHOLE camera where fx = fy): refined separately,
-    # KITTI's fy ended 12 % (06) and 4.5 % (07) short, fx 1 % and 3 %
-    "shared_focal": False,
+    # KITTI's fy ended 12 % (06) and 4.5 % (07) short, fx 1 % and 3 %; shared: 0.7 % and 3.2 %,
+    # road scale -12.9 -> -1.7 % (06) and -6.3 -> -5.0 % (07), ATE lower on both (docs/architecture.md)
+    "shared_focal": True,
 }
 rules = {
     "relative_poses": choice("estimate", "colmap"),

@@ -1,7 +1,7 @@
 """The global strategy (``mapper.strategy: global``, COLMAP's global mapper on our database).
 
 On the street of tests/street_scene.py: every frame in one model, accurate, the focal
-length refined from the known one (or held, or put back); the relative poses written for it agree with the ground truth; two
+length (one, shared by x and y) refined from the known one (or held, or put back); the relative poses written for it agree with the ground truth; two
 runs give the same poses; a route the global mapper cannot map is a reported result
 (no model, its reason), not a crash. End to end: the tiny synthetic sequence through the
 stages with ``mapper=global`` (map, refine_bundle, road, evaluate) to finite metrics.
@@ -70,14 +70,16 @@ def test_global_mapper_registers_the_street_in_one_model(short_street, mapped):
     result = evaluation.evaluate_trajectory(names, poses, mapping.camera_poses(rec))
     assert result["num_evaluated"] == NUM_FRAMES
     assert result["ate"]["rmse"] < 0.05, result["ate"]  # metres, on a 20 m route
-    # the focal length is refined from the known one (the default), the principal point held
+    # one focal length (fx = fy here), refined from the known one; the principal point held
     cam = next(iter(rec.cameras.values()))
-    np.testing.assert_allclose(cam.params[2:], [CAMERA.cx, CAMERA.cy])
-    np.testing.assert_allclose(cam.params[:2], [CAMERA.fx, CAMERA.fy], rtol=0.02)
+    assert cam.model.name == "SIMPLE_PINHOLE"
+    np.testing.assert_allclose(cam.params[1:], [CAMERA.cx, CAMERA.cy])
+    np.testing.assert_allclose(cam.params[0], CAMERA.fx, rtol=0.02)
     assert stats["global"]["cameras"] == [[round(float(v), 3) for v in cam.params]]
 
 
-@pytest.mark.parametrize("keys", [{"refine_focal_length": False}, {"restore_camera": True}])
+@pytest.mark.parametrize("keys", [{"refine_focal_length": False, "shared_focal": False},
+                                  {"restore_camera": True, "shared_focal": False}])
 def test_the_known_camera_held_or_put_back(short_street, keys):
     image_dir, names, poses, feats, matches = short_street
     rec, stats = mapping.reconstruct(image_dir, names, CAMERA, feats, matches,
@@ -90,10 +92,10 @@ def test_the_known_camera_held_or_put_back(short_street, keys):
     assert result["ate"]["rmse"] < 0.05, result["ate"]
 
 
-def test_shared_focal_keeps_one_focal_length(short_street):
+def test_shared_focal_keeps_one_focal_length_and_restore_puts_it_back(short_street):
     image_dir, names, poses, feats, matches = short_street
     rec, stats = mapping.reconstruct(image_dir, names, CAMERA, feats, matches,
-                                     {**GLOBAL, "global_mapper": {"shared_focal": True, "restore_camera": True}})
+                                     {**GLOBAL, "global_mapper": {"restore_camera": True}})
     assert stats["num_registered"] == NUM_FRAMES
     cam = next(iter(rec.cameras.values()))
     assert cam.model.name == "SIMPLE_PINHOLE" and len(stats["global"]["cameras"][0]) == 3

@@ -64,4 +64,4 @@ global_mapper:
   refine_focal_length: true      # the global BA refines the focal length from the known one (held: 3x worse on KITTI 07)
   refine_principal_point: false
   restore_camera: false          # put the known intrinsics back into the model after mapping (road scale right, ATE worse)
-  shared_focal: false            # one focal length for x and y (SIMPLE_PINHOLE) when refined
+  shared_focal: true             # one focal length for x and y (SIMPLE_PINHOLE) when refined: square pixels kept
