@@ -352,6 +352,9 @@ def _signal_when_working(ws: Path, name: str, args: list[str], tmp_glob: str, si
     ("download", [], "data/.sequence.*.tmp"),
     ("match", ["baseline"], "matches/.baseline.*.tmp"),
     ("map", ["baseline"], "models/mapped/.baseline.*.tmp"),
+    # once COLMAP's database exists pycolmap is imported, whose glog handler replaced ours (a C++
+    # stack trace, the temporary folder left behind) until the stage runner put it back
+    ("map", ["baseline"], "models/mapped/.baseline.*.tmp/**/database.db"),
 ])
 def test_sigterm_leaves_no_temporary_output(workspace, tmp_path, name, args, tmp_glob):
     ws = bare_copy(workspace, tmp_path / "ws")
