@@ -96,7 +96,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--segment-frames", type=int, default=40)
     parser.add_argument("--segment-model", default=None,
-                        help="ONNX model (default: the one conf/segment/espnetv2.yaml names)")
+                        help="ONNX model (default: ../shared/models/espnetv2_s2.0_city1024x512w_1216x352.onnx)")
     parser.add_argument("--sequence", default=None, help="a rendered data/sequence folder to reuse")
     parser.add_argument("--exhaustive", action="store_true", help="match all pairs (baseline)")
     parser.add_argument("--machines", default="1,2,4,8,16", help="cluster sizes to predict")
@@ -114,12 +114,13 @@ def main() -> None:
 
     seg_conf = segmentation.load_conf(to_dict(OmegaConf.load(REPO / "conf/segment/espnetv2.yaml")))
     seg_dict = to_dict(seg_conf)
-    if args.segment_model:
-        seg_dict["onnx"] = {**seg_dict["onnx"], "path": args.segment_model, "sha256": None}
-    model = Path(seg_dict["onnx"]["path"])
+    # the preset names no file (ESPNetv2's publisher has no ONNX): the one beside the checkout by default
+    model = Path(args.segment_model or REPO / ".." / "shared" / "models" /
+                 "espnetv2_s2.0_city1024x512w_1216x352.onnx")
+    seg_dict["onnx"] = {**seg_dict["onnx"], "path": str(model), "sha256": None}
     seg_names = names[:args.segment_frames] if model.is_file() else []
     if not seg_names:
-        print(f"segment: skipped ({model} not found)")
+        print(f"segment: skipped ({model} not found; --segment-model names one)")
 
     # the work the stage does itself, whatever the executor: read inputs, write the artifact
     images, read_s = timed(lambda: [ImageFile.read(seq.image_path(n)) for n in names])

@@ -107,11 +107,23 @@ SETTINGS: dict[str, tuple[str, dict, str]] = {
 REFERENCE = "penet"
 
 
+#: The local ONNX files the settings run (beside the checkout, like the benchmark's frames): the presets
+#: name a publisher's source (P-ENet, fetched and converted on first use) or no file at all (ESPNetv2).
+MODELS = REPO / ".." / "shared" / "models"
+LOCAL_MODEL = {"penet": MODELS / "penet_cityscapes_plain_dynHW.onnx",
+               "espnetv2": MODELS / "espnetv2_s2.0_city1024x512w_1216x352.onnx"}
+
+
 def setting_conf(name: str) -> tuple[dict, str]:
     from omegaconf import OmegaConf
 
     preset, overrides, mode = SETTINGS[name]
     conf = OmegaConf.to_container(OmegaConf.load(REPO / "conf" / "segment" / f"{preset}.yaml"))
+    if conf["onnx"]["path"] is None:
+        model = LOCAL_MODEL[preset]
+        if not model.is_file():
+            raise SystemExit(f"error: {model}: model of setting {name} not found")
+        conf["onnx"].update(path=str(model.resolve()), sha256=None, source=None)
     conf["dilation"] = 0
     for key, value in overrides.items():
         node = conf
