@@ -13,7 +13,7 @@ dense_features:
   filters:
     sigmas: [1.0, 2.0, 4.0] # d/dx, d/dy per scale + DoG between scales: 8 channels
   onnx:
-    path: null              # e.g. ../shared/models/disk_depth_dense_1248x384.onnx
+    path: null              # a local dense-feature ONNX file, e.g. a DISK export (docs/refinement.md)
     input_name: image
     output_name: descriptors
     num_threads: 2
