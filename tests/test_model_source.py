@@ -8,7 +8,6 @@ from __future__ import annotations
 import hashlib
 import json
 import threading
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +16,7 @@ import pytest
 from drivesfm.config import ConfigError
 from drivesfm.io import InputError
 from drivesfm.segmentation import graph, model_source, network_needed, qonnx
+from http_server import Server
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO / ".." / "shared"
@@ -29,7 +29,6 @@ KITTI07 = SHARED / "data" / "kitti_odometry" / "sequences" / "07" / "image_0"
 def tiny_qonnx(seed: int = 0) -> bytes:
     """Conv (4-bit signed narrow weights) -> Relu -> 8-bit unsigned Quant -> 1x1 Conv -> Quant,
     with a fixed 1x3x8x8 input and the initialisers listed as inputs, as Brevitas exports."""
-    import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     rng = np.random.default_rng(seed)
@@ -123,48 +122,6 @@ def test_conversion_refuses_a_size_dependent_graph():
     model.graph.output[0].name = "flat"
     with pytest.raises(qonnx.ConversionError, match="Reshape"):
         qonnx.convert(model)
-
-
-# --------------------------------------------------------------------------- a test server
-class Server:
-    """Serves files with Range support; counts requests; can cut a response and stop."""
-
-    def __init__(self, port: int = 0):
-        self.files: dict[str, bytes] = {}
-        self.requests: list[tuple[str, str | None]] = []
-        self.cut_after: list[int] = []
-        server = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *args):
-                pass
-
-            def do_GET(self):
-                rng = self.headers.get("Range")
-                server.requests.append((self.path, rng))
-                data = server.files.get(self.path)
-                if data is None:
-                    self.send_error(404)
-                    return
-                start = int(rng[len("bytes="):-1]) if rng else 0
-                self.send_response(206 if rng else 200)
-                if rng:
-                    self.send_header("Content-Range", f"bytes {start}-{len(data) - 1}/{len(data)}")
-                body = data[start:]
-                self.send_header("Content-Length", str(len(body)))
-                self.end_headers()
-                if server.cut_after:
-                    body = body[:server.cut_after.pop(0)]
-                self.wfile.write(body)
-
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", port), Handler)
-        self.port = self.httpd.server_address[1]
-        self.url = f"http://127.0.0.1:{self.port}"
-        threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True).start()
-
-    def stop(self):
-        self.httpd.shutdown()
-        self.httpd.server_close()
 
 
 @pytest.fixture
