@@ -27,7 +27,7 @@ test-all: setup  ## include tests marked slow
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "slow or not slow"
 
 params: setup  ## rewrite params.yaml from conf/ (what `dvc exp run` does) after editing conf/
-	$(BIN)/python -m drivesfm.config
+	$(BIN)/python -m drivesfm.params
 
 sweep: setup  ## markdown table + ATE-vs-K plot of the experiments in the workspace
 	$(BIN)/python -m drivesfm.sweep

@@ -5,7 +5,7 @@
 # wall times, so a re-run with the same inputs gives byte-identical outputs and stops
 # there. Wall times go to timings/<stage>.json, an uncached metric of each stage that no
 # stage depends on (evaluate reads them for the Time column: see drivesfm/timing.py).
-# Every stage also validates the whole params.yaml before it works (drivesfm/validate.py);
+# Every stage also validates the whole params.yaml before it works (drivesfm/params.py);
 # that check changes no output, so it is not a declared param.
 stages:
   download:

@@ -168,8 +168,8 @@ def main() -> None:
 
     from omegaconf import OmegaConf
 
-    from drivesfm.config import load_params, to_dict
-    from drivesfm.validate import validate_params
+    from drivesfm.config import to_dict
+    from drivesfm.params import load_params, validate_params
 
     params = validate_params(load_params(REPO / "params.yaml"))
     print_machine()

@@ -48,7 +48,7 @@ from drivesfm import artifacts, datasets, executor, features, matching, pairs, s
 from drivesfm.config import compose_yaml, to_dict  # noqa: E402
 from drivesfm.io import ImageFile  # noqa: E402
 from drivesfm.sequence import Sequence  # noqa: E402
-from drivesfm.validate import validate_params  # noqa: E402
+from drivesfm.params import validate_params  # noqa: E402
 
 
 def load() -> str:

@@ -7,7 +7,7 @@ Usage (from the repository root):
         [--set KEY=VALUE ...] [--json FILE]
 
 Each route is one workspace (a scratch folder with its own ``params.yaml``, composed from
-``conf/`` like ``python -m drivesfm.config``) in which the DVC stages of the
+``conf/`` like ``python -m drivesfm.params``) in which the DVC stages of the
 ``semantic`` variant run one after the other in a fresh subprocess, through the very
 functions ``dvc repro`` runs (``stages/<stage>.py``'s ``main`` under
 :func:`drivesfm.stage.run`, which validates the params and writes ``timings/``):

@@ -15,13 +15,13 @@ merged on top by :func:`merge`:
   got 2.7 (float)``.
 
 Adding a key is a line in ``default_conf`` (and, where its type is not enough, a line
-in ``rules``). :mod:`drivesfm.validate` runs every group's merge on the whole
-``params.yaml`` before a stage does any work.
+in ``rules``). :mod:`drivesfm.params` runs every group's merge on the whole
+``params.yaml`` before a stage does any work. This module imports nothing of the
+package (every group's owner imports it), so nothing here can import back in a circle.
 """
 from __future__ import annotations
 
 import math
-import os
 import re
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -214,19 +214,6 @@ def to_dict(conf: DictConfig | Mapping[str, Any]) -> dict:
     return dict(conf)
 
 
-def params_path() -> Path:
-    """The parameters file the stages read: ``params.yaml``, or ``$DRIVESFM_PARAMS`` if set."""
-    return Path(os.environ.get("DRIVESFM_PARAMS", "params.yaml"))
-
-
-def load_params(path: str | Path | None = None) -> DictConfig:
-    """Read the DVC parameters file that the stages are driven by (default :func:`params_path`)."""
-    path = Path(path) if path is not None else params_path()
-    if not path.is_file():
-        raise ConfigError(f"{path}: parameters file not found (run from the repository root)")
-    return OmegaConf.load(path)
-
-
 def compose_yaml(overrides: list[str] | None = None, config_dir: str | Path = "conf",
                  config_name: str = "config") -> str:
     """The params.yaml text that ``dvc exp run`` writes from ``conf/`` (same compose, resolve, dump)."""
@@ -240,56 +227,5 @@ def compose_yaml(overrides: list[str] | None = None, config_dir: str | Path = "c
     return OmegaConf.to_yaml(cfg)
 
 
-def hydra_message(err: Exception) -> str:
-    """Hydra's error as one line, without its search-path listing; unknown groups and keys say what exists."""
-    text = str(err).strip()
-    first = text.splitlines()[0] if text else type(err).__name__
-    if "Could not override" in first or "Key '" in text and "is not in struct mode" in text:
-        key = re.search(r"override '([^']+)'", first)
-        return (f"{key.group(1) if key else first}: no such key in conf/ (check the spelling; "
-                "`python -m drivesfm.config --help` lists the groups)")
-    missing = re.search(r"Could not find '([^'/]+)/([^']+)'", first)
-    if missing:
-        group, choice = missing.groups()
-        folder = Path("conf") / group
-        options = sorted(p.stem for p in folder.glob("*.yaml")) if folder.is_dir() else []
-        return f"{group}={choice}: no such preset in conf/{group}/" + (
-            f"; choose one of {', '.join(options)}" if options else "")
-    return first
-
-
-def main() -> None:
-    """``python -m drivesfm.config [overrides...]``: write params.yaml from conf/ (as dvc exp run).
-
-    The composed config is validated first (:func:`drivesfm.validate.validate_params`);
-    an invalid one is reported and params.yaml is left as it was.
-    """
-    import sys
-
-    # run as ``-m drivesfm.config`` this module is __main__: the errors validate raises
-    # are the package module's ConfigError
-    from drivesfm.config import ConfigError as PackageConfigError
-    from drivesfm.validate import validate_params
-
-    args = sys.argv[1:]
-    if any(a in ("-h", "--help") for a in args):
-        print("usage: python -m drivesfm.config [OVERRIDE ...]\n\n"
-              "Writes params.yaml from conf/ (Hydra compose, as `dvc exp run` does), validated first.\n"
-              "OVERRIDE: a group choice (dataset=kitti_odometry, mapper=global), a value "
-              "(temporal.k=3, dataset.root=/data/kitti) or a removal (~variants.baseline).\n"
-              "Groups: " + ", ".join(sorted(p.name for p in Path("conf").iterdir() if p.is_dir())))
-        return
-    try:
-        text = compose_yaml(args)
-    except Exception as err:  # Hydra's composition and override-grammar errors
-        sys.exit(f"error: {hydra_message(err)} (params.yaml not written)")
-    try:
-        validate_params(OmegaConf.create(text))
-    except PackageConfigError as err:
-        sys.exit(f"error: {err} (params.yaml not written)")
-    Path("params.yaml").write_text(text)
-    print("params.yaml written from conf/" + (f" with {sys.argv[1:]}" if sys.argv[1:] else ""))
-
-
 if __name__ == "__main__":
-    main()
+    raise SystemExit("error: params.yaml is written by `python -m drivesfm.params` (make params)")

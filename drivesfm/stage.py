@@ -3,7 +3,7 @@
 A stage script is ``python -m stages.<name> [variant]``. It calls :func:`run`,
 which
 
-- validates the whole ``params.yaml`` first (:func:`drivesfm.validate.validate_params`),
+- validates the whole ``params.yaml`` first (:func:`drivesfm.params.validate_params`),
   so a bad value fails before any work, naming its key;
 - turns SIGTERM (``kill``, an OOM killer's warning, a cluster pre-emption) into an
   exception like Ctrl-C, so that temporary outputs (:func:`drivesfm.io.atomic_path`)
@@ -27,9 +27,9 @@ from omegaconf import DictConfig
 
 from . import timing
 from .artifacts import ARTIFACT_ROOTS
-from .config import ConfigError, load_params
+from .config import ConfigError
 from .io import InputError, remove_debris
-from .validate import validate_params
+from .params import load_params, validate_params
 
 log = logging.getLogger("drivesfm")
 

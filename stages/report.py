@@ -9,7 +9,7 @@ import pandas as pd
 import yaml
 
 from drivesfm import artifacts, datasets, evaluation, report
-from drivesfm.config import params_path
+from drivesfm.params import params_path
 from drivesfm.features import on_mask
 from drivesfm.io import atomic_path, read_image, read_json, remove_output
 from drivesfm.segmentation import moving

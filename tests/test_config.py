@@ -114,7 +114,7 @@ def test_own_drive_presets_restate_the_code_defaults(dataset):
      "error: variants: no variant left; at least one is needed"),
 ])
 def test_make_params_errors_are_one_line_and_write_nothing(tmp_path, args, message):
-    """`python -m drivesfm.config` (make params) on bad overrides: one line naming the key or choice,
+    """`python -m drivesfm.params` (make params) on bad overrides: one line naming the key or choice,
     no traceback, params.yaml untouched; --help is a usage text."""
     import shutil
     import subprocess
@@ -125,11 +125,11 @@ def test_make_params_errors_are_one_line_and_write_nothing(tmp_path, args, messa
     shutil.copytree(REPO / "conf", tmp_path / "conf")
     (tmp_path / "params.yaml").write_text("untouched\n")
     env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(REPO)}
-    proc = subprocess.run([sys.executable, "-m", "drivesfm.config", *args], cwd=tmp_path, env=env,
+    proc = subprocess.run([sys.executable, "-m", "drivesfm.params", *args], cwd=tmp_path, env=env,
                           capture_output=True, text=True)
     assert proc.returncode != 0 and proc.stderr.strip().startswith(message), proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
     assert (tmp_path / "params.yaml").read_text() == "untouched\n"
-    usage = subprocess.run([sys.executable, "-m", "drivesfm.config", "--help"], cwd=tmp_path, env=env,
+    usage = subprocess.run([sys.executable, "-m", "drivesfm.params", "--help"], cwd=tmp_path, env=env,
                            capture_output=True, text=True)
-    assert usage.returncode == 0 and usage.stdout.startswith("usage: python -m drivesfm.config")
+    assert usage.returncode == 0 and usage.stdout.startswith("usage: python -m drivesfm.params")

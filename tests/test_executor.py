@@ -18,7 +18,7 @@ from drivesfm import executor, features
 from drivesfm.config import ConfigError, compose_yaml
 from drivesfm.io import ImageFile, InputError, encode_png
 from drivesfm.report import printed_params
-from drivesfm.validate import validate_params
+from drivesfm.params import validate_params
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["dataset.num_frames=6", "+dataset.width=352", "+dataset.height=94"]

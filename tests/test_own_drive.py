@@ -15,7 +15,7 @@ from drivesfm import calibration, datasets
 from drivesfm.config import ConfigError
 from drivesfm.io import InputError, sha256_of
 from drivesfm.sequence import Sequence
-from drivesfm.validate import validate_params
+from drivesfm.params import validate_params
 
 from conftest import KITTI_ODOMETRY
 

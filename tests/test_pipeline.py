@@ -254,7 +254,7 @@ def test_a_road_param_reruns_only_what_reads_it(workspace):
 
 def test_a_bundle_adjustment_param_reaches_only_what_reads_it(workspace):
     """`refine.BA.max_iterations` is declared by the BA stages only: they and what follows them."""
-    sh([sys.executable, "-m", "drivesfm.config", "refine.BA.max_iterations=50"], workspace)
+    sh([sys.executable, "-m", "drivesfm.params", "refine.BA.max_iterations=50"], workspace)
     try:
         variants = ("baseline", "temporal", "semantic", "moving")
         changed = set(json.loads(dvc("status", "--json", cwd=workspace).stdout))
@@ -326,7 +326,7 @@ def test_bad_params_fail_at_the_door_before_any_work(workspace):
     restore(workspace)
     assert (workspace / "dvc.lock").read_text() == lock
     assert "up to date" in dvc("status", cwd=workspace).stdout
-    proc = sh([sys.executable, "-m", "drivesfm.config", "+refine.KA.bogus=1"], workspace, check=False)
+    proc = sh([sys.executable, "-m", "drivesfm.params", "+refine.KA.bogus=1"], workspace, check=False)
     assert proc.returncode != 0 and "refine.KA: unknown key 'bogus'" in proc.stderr
     assert "params.yaml not written" in proc.stderr
 
@@ -425,7 +425,7 @@ def test_changing_the_window_reruns_only_the_windowed_variants(workspace):
     stages whose declared params change (`dvc status`) are the windowed pair and match
     stages and the report, and everything downstream of them (`dvc repro --dry --force-downstream`) is
     the windowed variants' chain and the report, so the exhaustive baseline is untouched."""
-    sh([sys.executable, "-m", "drivesfm.config", "temporal.k=3"], workspace)
+    sh([sys.executable, "-m", "drivesfm.params", "temporal.k=3"], workspace)
     try:
         params = yaml.safe_load((workspace / "params.yaml").read_text())
         assert params["variants"]["temporal"]["pairs"]["k"] == 3

@@ -32,7 +32,7 @@ from drivesfm.config import ConfigError, compose_yaml
 from drivesfm.features import SiftExtractor
 from drivesfm.matching import PairMatcher
 from drivesfm.sequence import Camera, write_sequence_meta
-from drivesfm.validate import validate_params
+from drivesfm.params import validate_params
 from plane_scene import PlaneScene, rotation
 from test_executor import REPO
 

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: Modules that move data or check configs, not results (their inputs are declared).
 INFRASTRUCTURE = {
     "drivesfm/__init__.py", "drivesfm/artifacts.py", "drivesfm/io.py", "drivesfm/stage.py",
-    "drivesfm/config.py", "drivesfm/validate.py", "drivesfm/timing.py", "drivesfm/executor.py",
+    "drivesfm/config.py", "drivesfm/params.py", "drivesfm/timing.py", "drivesfm/executor.py",
     "drivesfm/progress.py", "drivesfm/sequence.py",
 }
 SEGMENTATION_PACKAGE = {"drivesfm/segmentation/__init__.py", "drivesfm/segmentation/graph.py",
@@ -107,3 +107,68 @@ def test_stage_declares_the_library_code_it_runs(stage):
 def test_the_closure_sees_relative_imports():
     # map -> drivesfm.mapping -> `from . import sequential_mapping`: what was missing before
     assert "drivesfm/sequential_mapping.py" in library_closure(ROOT / "stages" / "map.py")
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Each drivesfm module -> the drivesfm modules it imports anywhere (function bodies too: an import
+    hidden in a function is still a circle). ``from . import x`` inside a package is an import of ``x``,
+    not of the package's ``__init__`` (Python has initialised the package before any of its modules)."""
+    graph = {}
+    for path in sorted((ROOT / "drivesfm").rglob("*.py")):
+        rel = path.relative_to(ROOT)
+        package = ".".join(rel.parts[:-1] if path.name == "__init__.py" else rel.with_suffix("").parts[:-1])
+        own = {(ROOT.joinpath(*rel.parts[:i]) / "__init__.py").relative_to(ROOT).as_posix()
+               for i in range(1, len(rel.parts))}
+        found = {module_file(n).relative_to(ROOT).as_posix() for n in imported_modules(path, package)}
+        graph[rel.as_posix()] = found - own - {rel.as_posix()}
+    return graph
+
+
+def import_circles(graph: dict[str, set[str]]) -> list[set[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    circles = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = set()
+            while True:
+                w = stack.pop()
+                component.add(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                circles.append(component)
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return circles
+
+
+#: Import circles still to be taken apart (issue 26): the dispatcher and the chunked mapper import
+#: each other (``pipeline_options``).
+KNOWN_CIRCLES = [{"drivesfm/mapping.py", "drivesfm/chunked_mapping.py"}]
+
+
+def test_no_module_imports_the_package_back_in_a_circle():
+    circles = [c for c in import_circles(import_graph()) if c not in KNOWN_CIRCLES]
+    assert not circles, f"import circles: {[sorted(c) for c in circles]}"
+
+
+def test_the_circle_check_finds_circles():
+    graph = {"a.py": {"b.py"}, "b.py": {"c.py"}, "c.py": {"a.py"}, "d.py": {"a.py"}}
+    assert import_circles(graph) == [{"a.py", "b.py", "c.py"}]
+    # config.py (the merging rules every group's owner imports) is a leaf; params.py checks the groups
+    assert "drivesfm/config.py" in import_graph()["drivesfm/params.py"]
+    assert not import_graph()["drivesfm/config.py"], "config.py imports the package"

@@ -5,19 +5,20 @@ import pytest
 import yaml
 from omegaconf import OmegaConf
 
-from drivesfm import config, validate
+from drivesfm import config
+from drivesfm import params as param_file
 from drivesfm.config import ConfigError, compose_yaml
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def check(*overrides):
-    return validate.validate_params(OmegaConf.create(compose_yaml(list(overrides), config_dir=REPO / "conf")))
+    return param_file.validate_params(OmegaConf.create(compose_yaml(list(overrides), config_dir=REPO / "conf")))
 
 
 def test_the_committed_params_are_valid():
     check()
-    validate.validate_params(OmegaConf.load(REPO / "params.yaml"))
+    param_file.validate_params(OmegaConf.load(REPO / "params.yaml"))
 
 
 @pytest.mark.parametrize("override,message", [
@@ -105,10 +106,10 @@ def test_every_dataset_checks_its_camera_height(dataset):
 def test_unknown_and_missing_top_level_keys():
     tree = yaml.safe_load((REPO / "params.yaml").read_text())
     with pytest.raises(ConfigError, match="unknown top-level key"):
-        validate.validate_params({**tree, "mapping": {}})
+        param_file.validate_params({**tree, "mapping": {}})
     del tree["refine"]
     with pytest.raises(ConfigError, match="no refine section"):
-        validate.validate_params(tree)
+        param_file.validate_params(tree)
 
 
 def test_every_group_has_rules_only_for_keys_it_has():
@@ -121,8 +122,8 @@ def test_every_group_has_rules_only_for_keys_it_has():
             if isinstance(rule, dict):
                 walk(defaults[key], rule, f"{where}.{key}")
 
-    walk(validate.default_conf, validate.rules, "")
-    for group, module in validate.GROUPS.items():
+    walk(param_file.default_conf, param_file.rules, "")
+    for group, module in param_file.GROUPS.items():
         mod = importlib.import_module(module)
         if hasattr(mod, "rules") and hasattr(mod, "default_conf"):
             walk(mod.default_conf, mod.rules, group)

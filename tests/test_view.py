@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 from drivesfm import view
 from drivesfm.config import ConfigError, merge
 from drivesfm.sequence import Camera
-from drivesfm.validate import GROUPS
+from drivesfm.params import GROUPS
 
 W, H = 96, 48
 SIM = view.Similarity(2.5, Rotation.from_euler("xyz", [10, -30, 5], degrees=True).as_matrix(),

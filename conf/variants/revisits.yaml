@@ -2,7 +2,7 @@
 # verified revisits (pairs.revisits: far-apart frames that see the same place, found by
 # retrieval, geometrically verified and consistent with their temporal neighbours;
 # drivesfm/revisits.py, its keys there). Chosen with `-S variants=revisits` (or
-# `python -m drivesfm.config variants=revisits`), so the default run keeps its four rows.
+# `python -m drivesfm.params variants=revisits`), so the default run keeps its four rows.
 defaults:
   - ablation
   - _self_
