@@ -302,7 +302,7 @@ def test_schur_solver_matches_a_dense_solve(shared_focal):
     """
     from types import SimpleNamespace
 
-    from drivesfm.refinement.bundle_adjustment import _SchurSolver
+    from drivesfm.refinement.levenberg import SchurSolver
 
     rng = np.random.default_rng(3)
     n_img, n_pts, nc = 12, 60, 8
@@ -324,7 +324,7 @@ def test_schur_solver_matches_a_dense_solve(shared_focal):
     huv = rng.normal(size=(m, 2, 2))
     huv = huv @ huv.transpose(0, 2, 1) + 0.1 * np.eye(2)
     guv, a_r, a_x = rng.normal(size=(m, 2)), rng.normal(size=(m, 2, nc)), rng.normal(size=(m, 2, 3))
-    solver = _SchurSolver(SimpleNamespace(pt=pt), SimpleNamespace(ridx=ridx, nr=nr), n_pts)
+    solver = SchurSolver(SimpleNamespace(pt=pt), SimpleNamespace(ridx=ridx, nr=nr), n_pts)
     lam = 1e-2
     dr, dx = solver.solve(*solver.normal_equations(huv, guv, a_r, a_x), lam)
 

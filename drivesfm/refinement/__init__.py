@@ -70,7 +70,7 @@ from . import bundle_adjustment as _ba
 from . import dense as _dense
 from . import height_prior as _hp
 from . import keypoint_adjustment as _ka
-from .bundle_adjustment import observation_keypoints, observation_mask, reprojection_errors
+from .problem import observation_keypoints, observation_mask, reprojection_errors
 from .dense import DenseExtractor, FeaturePatches, extract_features
 from .keypoint_adjustment import Tracks, build_tracks
 

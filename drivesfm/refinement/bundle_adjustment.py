@@ -31,10 +31,11 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..config import choice, integer, merge, number
-from ..io import InputError
 from .dense import FeaturePatches
-from .levenberg import update_damping
+from .levenberg import SchurSolver, Step, minimise
 from .losses import check_loss, loss_rules, make_loss
+from .problem import (Problem, gather, observation_keypoints, observation_mask, project,  # noqa: F401
+                      reprojection_errors, skew, write_back)
 
 log = logging.getLogger(__name__)
 
@@ -73,135 +74,6 @@ def load_conf(conf: Mapping[str, Any] | None = None, where: str = "refine.BA") -
     check_loss(c.loss, f"{where}.loss")
     check_loss(c.references.loss, f"{where}.references.loss")
     return c
-
-
-# --------------------------------------------------------------------------------------
-# Reconstruction <-> arrays
-# --------------------------------------------------------------------------------------
-
-@dataclass
-class _Problem:
-    image_ids: list[int]
-    names: list[str]
-    cam_of_image: np.ndarray      # (I,) index into camera_ids
-    camera_ids: list[int]
-    cam_model: list[str]
-    intr: np.ndarray              # (Q, 4) fx, fy, cx, cy
-    R: np.ndarray                 # (I, 3, 3) cam_from_world rotation
-    c: np.ndarray                 # (I, 3) camera centres
-    point_ids: np.ndarray         # (P,)
-    X: np.ndarray                 # (P, 3)
-    obs_img: np.ndarray           # (M,) image index
-    obs_pt: np.ndarray            # (M,) point index
-    obs_xy: np.ndarray            # (M, 2) keypoint (COLMAP coords)
-    obs_patch: np.ndarray         # (M,) patch row (-1: none)
-
-
-_PINHOLES = ("PINHOLE", "SIMPLE_PINHOLE")
-
-
-def _gather(rec, features: FeaturePatches | None) -> _Problem:
-    image_ids = sorted(rec.reg_image_ids(), key=lambda i: rec.images[i].name)
-    frames = {}
-    for i in image_ids:
-        frames.setdefault(rec.images[i].frame_id, []).append(i)
-    if any(len(v) > 1 for v in frames.values()):
-        raise InputError("featuremetric BA: rigs with several cameras per frame are not supported")
-    names = [rec.images[i].name for i in image_ids]
-    camera_ids = sorted({rec.images[i].camera_id for i in image_ids})
-    cam_index = {c: k for k, c in enumerate(camera_ids)}
-    intr, models = [], []
-    for cid in camera_ids:
-        cam = rec.cameras[cid]
-        model = cam.model.name
-        if model not in _PINHOLES:
-            raise InputError(f"featuremetric BA: camera {cid} has model {model}; only "
-                             f"{_PINHOLES} (undistorted images) are supported")
-        p = np.asarray(cam.params, np.float64)
-        intr.append(p if model == "PINHOLE" else np.array([p[0], p[0], p[1], p[2]]))
-        models.append(model)
-    R = np.empty((len(image_ids), 3, 3))
-    c = np.empty((len(image_ids), 3))
-    img_index = {}
-    for k, i in enumerate(image_ids):
-        pose = rec.images[i].cam_from_world()
-        R[k] = pose.rotation.matrix()
-        c[k] = -R[k].T @ np.asarray(pose.translation)
-        img_index[i] = k
-    xy_per_image = {}
-    for k, i in enumerate(image_ids):
-        pts = rec.images[i].points2D
-        xy_per_image[i] = np.array([p.xy for p in pts], np.float64).reshape(-1, 2)
-    point_ids = np.array(sorted(rec.points3D), np.int64)
-    X = np.empty((len(point_ids), 3))
-    oi, op, ok = [], [], []
-    for j, pid in enumerate(point_ids):
-        p3 = rec.points3D[int(pid)]
-        X[j] = p3.xyz
-        for el in p3.track.elements:
-            if el.image_id in img_index:
-                oi.append(img_index[el.image_id])
-                op.append(j)
-                ok.append(el.point2D_idx)
-    obs_img, obs_pt, obs_kp = (np.array(v, np.int64) for v in (oi, op, ok))
-    obs_xy = np.zeros((len(obs_img), 2))
-    obs_patch = np.full(len(obs_img), -1, np.int64)
-    for k, i in enumerate(image_ids):
-        sel = np.flatnonzero(obs_img == k)
-        obs_xy[sel] = xy_per_image[i][obs_kp[sel]]
-        if features is not None:
-            obs_patch[sel] = features.ids(names[k], obs_kp[sel])
-    return _Problem(image_ids, names, np.array([cam_index[rec.images[i].camera_id]
-                                                for i in image_ids], np.int64),
-                    camera_ids, models, np.array(intr).reshape(-1, 4), R, c, point_ids, X,
-                    obs_img, obs_pt, obs_xy, obs_patch)
-
-
-def observation_keypoints(rec) -> dict[str, np.ndarray]:
-    """name -> (N, 2) all 2D points of each registered image (COLMAP coords)."""
-    return {rec.images[i].name: np.array([p.xy for p in rec.images[i].points2D],
-                                         np.float64).reshape(-1, 2)
-            for i in rec.reg_image_ids()}
-
-
-def observation_mask(rec) -> dict[str, np.ndarray]:
-    """name -> indices of the 2D points that observe a 3D point."""
-    out = {}
-    for i in rec.reg_image_ids():
-        im = rec.images[i]
-        out[im.name] = np.array([k for k, p in enumerate(im.points2D) if p.has_point3D()],
-                                np.int64)
-    return out
-
-
-# --------------------------------------------------------------------------------------
-# Geometry
-# --------------------------------------------------------------------------------------
-
-def _project(R, c, intr, X, obs_img, obs_pt, cam_of_image):
-    Xc = np.einsum("mij,mj->mi", R[obs_img], X[obs_pt] - c[obs_img])
-    z = Xc[:, 2]
-    ok = z > 1e-9
-    zs = np.where(ok, z, 1.0)
-    k = intr[cam_of_image[obs_img]]
-    uv = np.stack([k[:, 0] * Xc[:, 0] / zs + k[:, 2], k[:, 1] * Xc[:, 1] / zs + k[:, 3]], 1)
-    return uv, Xc, ok
-
-
-def reprojection_errors(rec) -> np.ndarray:
-    """Per observation |projection - keypoint| (px) of a pinhole reconstruction."""
-    pb = _gather(rec, None)
-    uv, _, ok = _project(pb.R, pb.c, pb.intr, pb.X, pb.obs_img, pb.obs_pt, pb.cam_of_image)
-    e = np.linalg.norm(uv - pb.obs_xy, axis=1)
-    e[~ok] = np.inf
-    return e
-
-
-def _skew(v):
-    z = np.zeros(len(v))
-    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1),
-                     np.stack([v[:, 2], z, -v[:, 0]], 1),
-                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
 
 
 # --------------------------------------------------------------------------------------
@@ -258,7 +130,7 @@ class _Observations:
         return len(self.img)
 
 
-def _select_observations(pb: _Problem, min_track_length: int) -> _Observations:
+def _select_observations(pb: Problem, min_track_length: int) -> _Observations:
     use = pb.obs_patch >= 0
     cnt = np.bincount(pb.obs_pt[use], minlength=len(pb.point_ids))
     use &= cnt[pb.obs_pt] >= min_track_length
@@ -290,7 +162,7 @@ class _Layout:
         return self.nr
 
 
-def _parameter_layout(pb: _Problem, obs: _Observations, c) -> _Layout:
+def _parameter_layout(pb: Problem, obs: _Observations, c) -> _Layout:
     n_img, n_cam = len(pb.image_ids), len(pb.camera_ids)
     pose_idx = np.full((n_img, 6), -1, np.int64)
     nr = 0
@@ -322,7 +194,7 @@ def _parameter_layout(pb: _Problem, obs: _Observations, c) -> _Layout:
 class _Residuals:
     """Featuremetric residuals (and the keypoint prior) of the used observations, and their linearisation."""
 
-    def __init__(self, pb: _Problem, obs: _Observations, features: FeaturePatches, ref: np.ndarray,
+    def __init__(self, pb: Problem, obs: _Observations, features: FeaturePatches, ref: np.ndarray,
                  loss, prior_weight: float, c):
         self.obs, self.features, self.ref, self.loss = obs, features, ref, loss
         self.cam_of_image, self.mu, self.c = pb.cam_of_image, prior_weight, c
@@ -330,7 +202,7 @@ class _Residuals:
     def evaluate(self, R, cc, intr, Xu):
         """(cost, state) at the given parameters; state feeds :meth:`linearise`."""
         o, mu = self.obs, self.mu
-        uv, Xc, ok = _project(R, cc, intr, Xu, o.img, o.pt, self.cam_of_image)
+        uv, Xc, ok = project(R, cc, intr, Xu, o.img, o.pt, self.cam_of_image)
         f, df, inside = self.features.interpolate(o.patch, uv)
         r = f.astype(np.float64) - self.ref[o.pt]
         # behind the camera, or beyond the part of the patch that can be interpolated:
@@ -370,120 +242,13 @@ class _Residuals:
         a_x = dpi @ R[o.img]                                    # d uv / d X
         parts = []
         if c.refine_extrinsics:
-            parts += [-dpi @ _skew(Xc), -a_x]                   # d uv / d (omega, centre)
+            parts += [-dpi @ skew(Xc), -a_x]                   # d uv / d (omega, centre)
         if c.refine_intrinsics:
             one = np.ones(n_obs)
             parts.append(np.stack([np.stack([x, zero, one, zero], 1),
                                    np.stack([zero, y, zero, one], 1)], 1))
         a_r = np.concatenate(parts, 2) if parts else np.zeros((n_obs, 2, 0))
         return huv, guv, a_r, a_x
-
-
-class _SchurSolver:
-    """Normal equations and damped steps, with the Schur complement on the points (3x3 blocks).
-
-    The reduced camera system is ``S - W V^-1 W^T``. Its second term is summed over the
-    pairs of observations of one point: observations a and b of point p add
-    ``W_a V_p^-1 W_b^T`` at the parameter rows of a and the columns of b. The pairs,
-    keyed by which parameter rows their two observations have, are found once with a
-    sparse 0/1 matrix that sums each key's products; a solve forms the small products in
-    batches and multiplies (one solve of the default's height prior 0.45 -> 0.30 s against
-    the sparse product ``Y W^T``, whose symbolic phase alone cost as much as its numeric one).
-    """
-
-    _BATCH = 1 << 15   # pairs per batch: bounds the memory of the (nc x nc) products
-
-    def __init__(self, obs: _Observations, layout: _Layout, n_pts: int):
-        import scipy.sparse as sp
-
-        self.op, self.ridx, self.nr, self.n_pts = obs.pt, layout.ridx, layout.nr, n_pts
-        n_obs = len(self.op)
-        size = self.nr + 1
-        rows, grp = np.unique(self.ridx, axis=0, return_inverse=True)
-        grp = grp.ravel().astype(np.int64)
-        # every pair a < b (in point order) of observations of the same point
-        order = np.argsort(self.op, kind="stable")
-        counts = np.bincount(self.op, minlength=n_pts)
-        first = np.repeat(np.cumsum(counts) - counts, counts)
-        pos = np.arange(n_obs)
-        later = first + counts[self.op[order]] - pos - 1
-        a = np.repeat(pos, later)
-        b = a + 1 + np.arange(len(a)) - np.repeat(np.cumsum(later) - later, later)
-        self.point_order, self.pa, self.pb = order, a, b   # pairs index the point-ordered observations
-        keys, key_of_pair = np.unique(grp[order[a]] * len(rows) + grp[order[b]], return_inverse=True)
-        key_of_pair = key_of_pair.ravel()
-        self.batches = []   # (first pair, end, the batch's key-summing matrix)
-        for lo in range(0, len(a), self._BATCH):
-            k = key_of_pair[lo:lo + self._BATCH]
-            self.batches.append((lo, lo + len(k), sp.csr_matrix(
-                (np.ones(len(k)), (k, np.arange(len(k)))), shape=(len(keys), len(k)))))
-        ga, gb = keys // len(rows), keys % len(rows)
-        self.pair_slots = (rows[ga][:, :, None] * size + rows[gb][:, None, :]).ravel()
-        # each observation with itself, summed per row group
-        self.diag_sum = sp.csr_matrix((np.ones(n_obs), (grp, pos)), shape=(len(rows), n_obs))
-        self.diag_slots = (rows[:, :, None] * size + rows[:, None, :]).ravel()
-
-    def normal_equations(self, huv, guv, a_r, a_x):
-        op, ridx, nr, n_pts = self.op, self.ridx, self.nr, self.n_pts
-        art = a_r.transpose(0, 2, 1)
-        hx = huv @ a_x                                          # (M,2,3)
-        hr = art @ (huv @ a_r)                                  # (M,nc,nc)
-        hrx = art @ hx                                          # (M,nc,3)
-        hxx = a_x.transpose(0, 2, 1) @ hx                       # (M,3,3)
-        gr = (art @ guv[:, :, None])[..., 0]
-        gx = (a_x.transpose(0, 2, 1) @ guv[:, :, None])[..., 0]
-        size = nr + 1
-        ii = (ridx[:, :, None] * size + ridx[:, None, :]).ravel()
-        S = np.bincount(ii, weights=hr.ravel(), minlength=size * size).reshape(size, size)
-        g_r = np.bincount(ridx.ravel(), weights=gr.ravel(), minlength=size)
-        V = np.stack([np.bincount(op, weights=hxx[:, a, b], minlength=n_pts)
-                      for a in range(3) for b in range(3)], 1).reshape(n_pts, 3, 3)
-        g_x = np.stack([np.bincount(op, weights=gx[:, a], minlength=n_pts) for a in range(3)], 1)
-        return S[:nr, :nr], g_r[:nr], V, g_x, hrx
-
-    def reduced_coupling(self, hrx, Y):
-        """``W V^-1 W^T`` (nr x nr) from ``hrx`` = W's blocks and ``Y`` = ``hrx @ V^-1`` per observation."""
-        size = self.nr + 1
-        nc = hrx.shape[1]
-        ht = np.ascontiguousarray(hrx.transpose(0, 2, 1))
-        y_p, ht_p = Y[self.point_order], ht[self.point_order]   # a point's observations adjacent
-        acc = np.zeros((len(self.pair_slots) // (nc * nc), nc * nc))
-        prod = np.empty((min(self._BATCH, len(self.pa)), nc, nc))
-        for lo, hi, key_sum in self.batches:   # a preallocated product: allocation cost as much
-            k = hi - lo
-            np.matmul(y_p[self.pa[lo:hi]], ht_p[self.pb[lo:hi]], out=prod[:k])
-            acc += key_sum @ prod[:k].reshape(k, nc * nc)
-        off = np.bincount(self.pair_slots, weights=acc.ravel(), minlength=size * size).reshape(size, size)
-        own = self.diag_sum @ (Y @ ht).reshape(len(Y), nc * nc)
-        diag = np.bincount(self.diag_slots, weights=own.ravel(), minlength=size * size).reshape(size, size)
-        return (off + off.T + diag)[:self.nr, :self.nr]
-
-    def solve(self, S, g_r, V, g_x, hrx, lam):
-        """Camera step ``dr`` and point step ``dx`` of the damped system (Schur complement)."""
-        op, ridx, nr, n_pts = self.op, self.ridx, self.nr, self.n_pts
-        dV = np.clip(np.einsum("pii->pi", V), 1e-6, 1e32)
-        Vinv = np.linalg.inv(V + lam * dV[:, :, None] * np.eye(3))
-        if nr:
-            import scipy.linalg
-
-            dS = np.clip(np.diag(S), 1e-6, 1e32)
-            Y = hrx @ Vinv[op]                                   # (M,nc,3)
-            Sch = S + np.diag(lam * dS) - self.reduced_coupling(hrx, Y)
-            y = (Y @ g_x[op][:, :, None])[..., 0]
-            rhs = -(g_r - np.bincount(ridx.ravel(), weights=y.ravel(), minlength=nr + 1)[:nr])
-            try:
-                dr = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Sch, lower=True, check_finite=False),
-                                            rhs, check_finite=False)
-            except (np.linalg.LinAlgError, ValueError):
-                dr = np.linalg.lstsq(Sch, rhs, rcond=None)[0]
-            full = np.concatenate([dr, [0.0]])
-            w = (hrx.transpose(0, 2, 1) @ full[ridx][:, :, None])[..., 0]      # (M,3)
-            wt = np.stack([np.bincount(op, weights=w[:, k], minlength=n_pts) for k in range(3)], 1)
-        else:
-            dr = np.zeros(0)
-            wt = np.zeros((n_pts, 3))
-        dx = (Vinv @ (-g_x - wt)[:, :, None])[..., 0]
-        return dr, dx
 
 
 def _apply_step(dr, dx, R, cc, intr, Xu, layout: _Layout, c):
@@ -524,54 +289,38 @@ def _shorten_point_steps(dx, duv_r, duv_x, state, obs: _Observations, features: 
     return dx * t_pt[:, None], duv_x * t_pt[obs.pt, None]
 
 
-def _levenberg_marquardt(residuals: _Residuals, solver: _SchurSolver, layout: _Layout,
-                         obs: _Observations, features: FeaturePatches, params, c) -> dict:
-    """Minimise the featuremetric cost from ``params`` = (R, cc, intr, Xu); returns the run's result."""
-    R, cc, intr, Xu = params
-    cost, state = residuals.evaluate(R, cc, intr, Xu)
-    cost0 = cost
-    lam, nu = 1e-4, 2.0
-    ftol, ptol = float(c.function_tolerance), float(c.parameter_tolerance)
-    it = 0
-    accepted = 0
-    lin = None
-    for it in range(int(c.max_iterations)):
-        if lin is None:
-            huv, guv, a_r, a_x = residuals.linearise(state, R, intr)
-            lin = (huv, guv, a_r, a_x) + solver.normal_equations(huv, guv, a_r, a_x)
+class _FeaturemetricProblem:
+    """The featuremetric cost as :func:`drivesfm.refinement.levenberg.minimise` sees it:
+    parameters ``(R, cc, intr, Xu)``; point steps shortened to stay on their patches."""
+
+    def __init__(self, residuals: _Residuals, solver: SchurSolver, layout: _Layout, obs: _Observations,
+                 features: FeaturePatches, c):
+        self.residuals, self.solver, self.layout, self.obs, self.features, self.c = \
+            residuals, solver, layout, obs, features, c
+
+    def evaluate(self, params):
+        return self.residuals.evaluate(*params)
+
+    def linearise(self, params, state):
+        R, _, intr, _ = params
+        huv, guv, a_r, a_x = self.residuals.linearise(state, R, intr)
+        return (huv, guv, a_r, a_x) + self.solver.normal_equations(huv, guv, a_r, a_x)
+
+    def propose(self, params, state, lin, lam) -> Step:
+        R, cc, intr, Xu = params
         huv, guv, a_r, a_x, S, g_r, V, g_x, hrx = lin
-        dr, dx = solver.solve(S, g_r, V, g_x, hrx, lam)
+        dr, dx = self.solver.solve(S, g_r, V, g_x, hrx, lam)
         full = np.concatenate([dr, [0.0]])
-        duv_r = (a_r @ full[layout.ridx][:, :, None])[..., 0]
-        duv_x = (a_x @ dx[obs.pt][:, :, None])[..., 0]
-        dx, duv_x = _shorten_point_steps(dx, duv_r, duv_x, state, obs, features, len(Xu))
+        duv_r = (a_r @ full[self.layout.ridx][:, :, None])[..., 0]
+        duv_x = (a_x @ dx[self.obs.pt][:, :, None])[..., 0]
+        dx, duv_x = _shorten_point_steps(dx, duv_r, duv_x, state, self.obs, self.features, len(Xu))
         # decrease predicted by the Gauss-Newton model, from the image-space linearisation
         duv = duv_r + duv_x
         quad = np.einsum("mk,mk->", duv, (huv @ duv[:, :, None])[..., 0])
         pred = -(np.einsum("mk,mk->", guv, duv) + 0.5 * quad)
-        if pred <= ftol * cost:
-            break   # the model predicts no useful decrease: converged
-        cand = _apply_step(dr, dx, R, cc, intr, Xu, layout, c)
-        new_cost, new_state = residuals.evaluate(*cand)
-        actual = cost - new_cost
-        gain = actual / pred if pred > 0 else -1.0
-        log.debug("BA it %d: cost %.6g pred %.4g actual %.4g lam %.3g", it, cost, pred, actual, lam)
-        step_norm = np.sqrt((dr ** 2).sum() + (dx ** 2).sum())
-        x_norm = np.sqrt((Xu ** 2).sum() + (cc ** 2).sum())
-        accept = actual > 0 and gain > 1e-3
-        lam, nu = (float(v) for v in update_damping(lam, nu, accept, gain))
-        if accept:
-            R, cc, intr, Xu = cand
-            state, lin = new_state, None
-            accepted += 1
-            done = actual <= ftol * cost or step_norm <= ptol * (x_norm + ptol)
-            cost = new_cost
-            if done:
-                break
-        elif lam > 1e16:
-            break
-    return {"params": (R, cc, intr, Xu), "state": state, "initial_cost": cost0, "final_cost": cost,
-            "iterations": it + 1, "accepted_steps": accepted}
+        return Step(_apply_step(dr, dx, R, cc, intr, Xu, self.layout, self.c), float(pred),
+                    float(np.sqrt((dr ** 2).sum() + (dx ** 2).sum())),
+                    float(np.sqrt((Xu ** 2).sum() + (cc ** 2).sum())))
 
 
 def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | None = None) -> dict:
@@ -583,8 +332,8 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
     """
     c = load_conf(conf)
     t0 = time.perf_counter()
-    pb = _gather(rec, features)
-    uv0, _, ok0 = _project(pb.R, pb.c, pb.intr, pb.X, pb.obs_img, pb.obs_pt, pb.cam_of_image)
+    pb = gather(rec, features)
+    uv0, _, ok0 = project(pb.R, pb.c, pb.intr, pb.X, pb.obs_img, pb.obs_pt, pb.cam_of_image)
     err0 = np.linalg.norm(uv0 - pb.obs_xy, axis=1)[ok0]
     stats = {"num_images": len(pb.image_ids), "num_points": int(len(pb.point_ids)),
              "num_observations": int(len(pb.obs_img)),
@@ -607,47 +356,29 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
 
     layout = _parameter_layout(pb, obs, c)
     residuals = _Residuals(pb, obs, features, ref, make_loss(c.loss), float(c.prior_weight), c)
-    solver = _SchurSolver(obs, layout, n_pts)
+    problem = _FeaturemetricProblem(residuals, SchurSolver(obs, layout, n_pts), layout, obs, features, c)
     X = pb.X.copy()
-    run = _levenberg_marquardt(residuals, solver, layout, obs, features,
-                               (pb.R.copy(), pb.c.copy(), pb.intr.copy(), X[obs.points].copy()), c)
-    R, cc, intr, Xu = run["params"]
+    run = minimise(problem, (pb.R.copy(), pb.c.copy(), pb.intr.copy(), X[obs.points].copy()),
+                   int(c.max_iterations), float(c.function_tolerance), float(c.parameter_tolerance), name="BA")
+    R, cc, intr, Xu = run.params
 
     X[obs.points] = Xu
-    _write_back(rec, pb, R, cc, intr, X, obs.points, c)
-    uv1, _, ok1 = _project(R, cc, intr, X, pb.obs_img, pb.obs_pt, pb.cam_of_image)
+    write_back(rec, pb, R, cc, X, obs.points, intr=intr if c.refine_intrinsics else None,
+               poses=bool(c.refine_extrinsics))
+    uv1, _, ok1 = project(R, cc, intr, X, pb.obs_img, pb.obs_pt, pb.cam_of_image)
     err1 = np.linalg.norm(uv1 - pb.obs_xy, axis=1)[ok1]
     stats.update({
         "reprojection_error_after_px": float(err1.mean()) if len(err1) else float("nan"),
         "median_reprojection_error_before_px": float(np.median(err0)) if len(err0) else float("nan"),
         "median_reprojection_error_after_px": float(np.median(err1)) if len(err1) else float("nan"),
-        "num_observations_off_patch": int((~run["state"][2]).sum()),   # ignored by the cost
+        "num_observations_off_patch": int((~run.state[2]).sum()),   # ignored by the cost
         "num_observations_behind_camera": int((~ok1).sum()),
-        "initial_cost": float(run["initial_cost"]), "final_cost": float(run["final_cost"]),
-        "iterations": int(run["iterations"]), "accepted_steps": run["accepted_steps"],
+        "initial_cost": float(run.initial_cost), "final_cost": float(run.final_cost),
+        "iterations": int(run.iterations), "accepted_steps": run.accepted_steps,
         "time_s": time.perf_counter() - t0,
     })
     log.info("BA: %d images, %d points, %d obs; reprojection error %.3f -> %.3f px; "
              "cost %.4g -> %.4g; %d iterations, %.2f s", n_img, n_pts, n_obs,
              stats["reprojection_error_before_px"], stats["reprojection_error_after_px"],
-             run["initial_cost"], run["final_cost"], stats["iterations"], stats["time_s"])
+             run.initial_cost, run.final_cost, stats["iterations"], stats["time_s"])
     return stats
-
-
-def _write_back(rec, pb: _Problem, R, cc, intr, X, pts_used, c) -> None:
-    import pycolmap
-
-    if c.refine_extrinsics:
-        for k, i in enumerate(pb.image_ids):
-            im = rec.images[i]
-            t = -R[k] @ cc[k]
-            rec.frame(im.frame_id).set_cam_from_world(
-                im.camera_id, pycolmap.Rigid3d(pycolmap.Rotation3d(R[k]), t))
-    for j in pts_used:
-        rec.points3D[int(pb.point_ids[j])].xyz = X[j]
-    if c.refine_intrinsics:
-        for q, cid in enumerate(pb.camera_ids):
-            cam = rec.cameras[cid]
-            k = intr[q]
-            cam.params = list(k) if pb.cam_model[q] == "PINHOLE" else [k[0], k[2], k[3]]
-    rec.update_point_3d_errors()

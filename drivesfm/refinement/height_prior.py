@@ -27,7 +27,7 @@ height above the road. Here that rigidity becomes residuals of one joint BA:
      + sum_i |n_i - n_median|^2 / normal_sigma^2
 
    by Levenberg-Marquardt with analytic Jacobians and the Schur complement on the points
-   (the featuremetric BA's solver, :class:`drivesfm.refinement.bundle_adjustment._SchurSolver`;
+   (:mod:`drivesfm.refinement.levenberg`, the featuremetric BA's solver;
    a height residual is a one-row observation of the same camera and point; a frame's
    normal adds 2 parameters to its 6). No scale is fixed: ``H`` holds it.
 
@@ -48,9 +48,9 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from ..config import boolean, integer, merge, number, optional
-from .bundle_adjustment import _gather, _project, _SchurSolver, _skew, _write_back
-from .levenberg import update_damping
+from .levenberg import SchurSolver, Step, minimise
 from .losses import check_loss, loss_rules, make_loss
+from .problem import gather, project, skew, write_back
 
 log = logging.getLogger(__name__)
 
@@ -158,7 +158,7 @@ class _Residuals:
 
     def evaluate(self, R, cc, X, N):
         pb = self.pb
-        uv, Xc, ok = _project(R, cc, pb.intr, X, pb.obs_img, pb.obs_pt, pb.cam_of_image)
+        uv, Xc, ok = project(R, cc, pb.intr, X, pb.obs_img, pb.obs_pt, pb.cam_of_image)
         e = np.where(ok[:, None], uv - pb.obs_xy, 0.0) / self.sig_px
         s = np.where(ok, np.einsum("mk,mk->m", e, e), 1e6)   # behind the camera: saturated cost
         rho, drho = self.loss_r(s)
@@ -187,13 +187,13 @@ class _Residuals:
         dpi = np.stack([np.stack([k[:, 0] / z, zero, -k[:, 0] * x / z], 1),
                         np.stack([zero, k[:, 1] / z, -k[:, 1] * y / z], 1)], 1)
         ax_r = dpi @ R[pb.obs_img]
-        ar_r = np.concatenate([-dpi @ _skew(Xc), -ax_r, np.zeros((m, 2, 2))], 2)
+        ar_r = np.concatenate([-dpi @ skew(Xc), -ax_r, np.zeros((m, 2, 2))], 2)
         # height residual r = (n . Xc + H) / sig_h; Xc = R (X - c), left rotation increment,
         # n = normalise(n + T delta)
         nrow = N[self.h_img][:, None, :] / self.sig_h                      # (Mh, 1, 3)
         ax_h1 = nrow @ R[self.h_img]                                       # d r / d X
         dn = (hXc[:, None, :] @ tangents[self.h_img]) / self.sig_h         # d r / d delta (Mh, 1, 2)
-        ar_h1 = np.concatenate([-nrow @ _skew(hXc), -ax_h1, dn], 2)
+        ar_h1 = np.concatenate([-nrow @ skew(hXc), -ax_h1, dn], 2)
         mh = len(hr)
         ar_h = np.concatenate([ar_h1, np.zeros((mh, 1, 8))], 1)
         ax_h = np.concatenate([ax_h1, np.zeros((mh, 1, 3))], 1)
@@ -244,6 +244,98 @@ def _relative_spread(h: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(h - med)) / med)
 
 
+class _HeightPriorProblem:
+    """The height-prior cost as :func:`drivesfm.refinement.levenberg.minimise` sees it:
+    parameters ``(R, cc, X, N)``, plus the normals' prior ``0.5 w_n |n - n_median|^2``."""
+
+    def __init__(self, residuals: _Residuals, layout: _Layout, n_median: np.ndarray, w_n: float):
+        self.residuals, self.layout, self.n_median, self.w_n = residuals, layout, n_median, w_n
+        self.obs_pt = np.concatenate([residuals.pb.obs_pt, residuals.h_pt])
+        self.solver = SchurSolver(SimpleNamespace(pt=self.obs_pt), layout, len(residuals.pb.point_ids))
+        self.rows_n = np.flatnonzero(layout.normal_idx[:, 0] >= 0)
+
+    def evaluate(self, params):
+        cost, state = self.residuals.evaluate(*params)
+        d = params[3][self.rows_n] - self.n_median
+        return cost + 0.5 * self.w_n * float((d * d).sum()), state
+
+    def linearise(self, params, state):
+        R, _, _, N = params
+        tangents = _tangents(N)
+        huv, guv, a_r, a_x = self.residuals.linearise(state, R, N, tangents)
+        S, g_r, V, g_x, hrx = self.solver.normal_equations(huv, guv, a_r, a_x)
+        # the normal prior: 0.5 w_n |n - n_median|^2, d n / d delta = tangents
+        idx = self.layout.normal_idx[self.rows_n]
+        g_n = self.w_n * np.einsum("kij,ki->kj", tangents[self.rows_n], N[self.rows_n] - self.n_median)
+        S[idx.ravel(), idx.ravel()] += self.w_n
+        np.add.at(g_r, idx.ravel(), g_n.ravel())
+        return huv, guv, a_r, a_x, S, g_r, V, g_x, hrx, idx, g_n, tangents
+
+    def propose(self, params, state, lin, lam) -> Step:
+        from scipy.spatial.transform import Rotation
+
+        R, cc, X, N = params
+        layout = self.layout
+        huv, guv, a_r, a_x, S, g_r, V, g_x, hrx, idx, g_n, tangents = lin
+        dr, dx = self.solver.solve(S, g_r, V, g_x, hrx, lam)
+        full = np.concatenate([dr, [0.0]])
+        duv = (a_r @ full[layout.ridx][:, :, None])[..., 0] + (a_x @ dx[self.obs_pt][:, :, None])[..., 0]
+        d_n = full[idx]
+        pred = -(np.einsum("mk,mk->", guv, duv) + 0.5 * np.einsum("mk,mk->", duv, (huv @ duv[:, :, None])[..., 0])
+                 + float((g_n * d_n).sum()) + 0.5 * self.w_n * float((d_n * d_n).sum()))
+        dp = full[np.where(layout.pose_idx >= 0, layout.pose_idx, layout.dummy)]
+        dn = full[np.where(layout.normal_idx >= 0, layout.normal_idx, layout.dummy)]
+        N2 = N + (tangents @ dn[:, :, None])[..., 0]
+        N2 /= np.linalg.norm(N2, axis=1, keepdims=True)
+        cand = (Rotation.from_rotvec(dp[:, :3]).as_matrix() @ R, cc + dp[:, 3:], X + dx, N2)
+        return Step(cand, float(pred), float(np.sqrt((dr ** 2).sum() + (dx ** 2).sum())),
+                    float(np.sqrt((X ** 2).sum() + (cc ** 2).sum())))
+
+
+@dataclass
+class _RoadSetup:
+    """What the adjustment holds the model to: the height residuals' observations, the
+    frames' starting normals, the height ``H`` and the route's median normal."""
+
+    road_obs: np.ndarray        # observations (rows of the problem's) of road points
+    h_img: np.ndarray           # height residuals: image and point of each
+    h_pt: np.ndarray
+    used: np.ndarray            # (I,) frames with height residuals
+    normals: np.ndarray         # (I, 3) starting normal of each frame
+    height: float
+    n_median: np.ndarray
+
+
+def _road_setup(rec, pb, labels, rc, c, stats: dict) -> _RoadSetup | None:
+    """Road observations, per-frame planes and the height; None (and ``stats["reason"]``)
+    when fewer than ``min_frames`` frames have a plane."""
+    n_img = len(pb.image_ids)
+    is_road = _road_flags(rec, pb, labels, rc)
+    road_obs = np.flatnonzero(is_road[pb.obs_pt])
+    Xc = np.einsum("mij,mj->mi", pb.R[pb.obs_img[road_obs]], pb.X[pb.obs_pt[road_obs]] - pb.c[pb.obs_img[road_obs]])
+    normals, heights = _frame_planes(Xc, pb.obs_img[road_obs], n_img, rc, c)
+    with_plane = np.isfinite(heights)
+    stats.update({"num_road_points": int(is_road.sum()), "num_frames_with_plane": int(with_plane.sum())})
+    if with_plane.sum() < int(c.min_frames):
+        stats["reason"] = f"{int(with_plane.sum())} frames with a road plane (fewer than {int(c.min_frames)})"
+        return None
+    H = float(np.median(heights[with_plane]))
+    n_mean = np.median(normals[with_plane], axis=0)
+    n_mean /= np.linalg.norm(n_mean)
+    used = with_plane.copy()  # frames with height residuals
+    if c.frames_without_plane:
+        used |= np.bincount(pb.obs_img[road_obs], minlength=n_img) > 0
+    # road observations of the used frames, in front of the camera and near enough
+    depth = Xc[:, 2]
+    keep = used[pb.obs_img[road_obs]] & (depth > 0) & (depth <= float(c.max_depth) * H)
+    h_img, h_pt = pb.obs_img[road_obs][keep], pb.obs_pt[road_obs][keep]
+    stats.update({"height": H, "num_height_residuals": int(len(h_img)),
+                  "num_frames_with_height_residuals": int(used.sum()),
+                  "height_spread_before": _relative_spread(heights)})
+    N = np.where(with_plane[:, None], normals, n_mean if c.frames_without_plane else np.array([[0.0, -1.0, 0.0]]))
+    return _RoadSetup(road_obs, h_img, h_pt, used, N, H, n_mean)
+
+
 def height_prior_adjustment(rec, labels: Callable[[str], np.ndarray] | Mapping[str, np.ndarray], conf: Mapping[str, Any] | None,
                             road_conf: Mapping[str, Any] | None = None) -> dict:
     """BA of ``rec`` (in place) with the reprojection error and a constant camera height; statistics.
@@ -260,119 +352,45 @@ def height_prior_adjustment(rec, labels: Callable[[str], np.ndarray] | Mapping[s
     t0 = time.perf_counter()
     if not c.enabled:
         return {"applied": False, "reason": "disabled"}
-    pb = _gather(rec, None)
+    pb = gather(rec)
     n_img = len(pb.image_ids)
     stats: dict[str, Any] = {"applied": False, "num_images": n_img, "num_points": int(len(pb.point_ids)),
                              "num_observations": int(len(pb.obs_img))}
     if n_img < 3:
         stats["reason"] = f"{n_img} registered images"
         return stats
-    is_road = _road_flags(rec, pb, labels, rc)
-    road_obs = np.flatnonzero(is_road[pb.obs_pt])
-    Xc = np.einsum("mij,mj->mi", pb.R[pb.obs_img[road_obs]], pb.X[pb.obs_pt[road_obs]] - pb.c[pb.obs_img[road_obs]])
-    normals, heights = _frame_planes(Xc, pb.obs_img[road_obs], n_img, rc, c)
-    with_plane = np.isfinite(heights)
-    stats.update({"num_road_points": int(is_road.sum()), "num_frames_with_plane": int(with_plane.sum())})
-    if with_plane.sum() < int(c.min_frames):
-        stats["reason"] = f"{int(with_plane.sum())} frames with a road plane (fewer than {int(c.min_frames)})"
+    setup = _road_setup(rec, pb, labels, rc, c, stats)
+    if setup is None:
         return stats
-    H = float(np.median(heights[with_plane]))
-    n_mean = np.median(normals[with_plane], axis=0)
-    n_mean /= np.linalg.norm(n_mean)
-    used = with_plane.copy()  # frames with height residuals
-    if c.frames_without_plane:
-        used |= np.bincount(pb.obs_img[road_obs], minlength=n_img) > 0
-    # road observations of the used frames, in front of the camera and near enough
-    depth = Xc[:, 2]
-    keep = used[pb.obs_img[road_obs]] & (depth > 0) & (depth <= float(c.max_depth) * H)
-    h_img, h_pt = pb.obs_img[road_obs][keep], pb.obs_pt[road_obs][keep]
-    stats.update({"height": H, "num_height_residuals": int(len(h_img)),
-                  "num_frames_with_height_residuals": int(used.sum()),
-                  "height_spread_before": _relative_spread(heights)})
-
-    residuals = _Residuals(pb, h_img, h_pt, H, c)
-    layout = _layout(n_img, pb.obs_img, h_img, used, bool(c.refine_normals))
-    obs = SimpleNamespace(pt=np.concatenate([pb.obs_pt, h_pt]))
-    solver = _SchurSolver(obs, layout, len(pb.point_ids))
-    N = np.where(with_plane[:, None], normals, n_mean if c.frames_without_plane else np.array([[0.0, -1.0, 0.0]]))
-    R, cc, X = pb.R.copy(), pb.c.copy(), pb.X.copy()
-    err0 = _reprojection(pb, R, cc, X)
+    residuals = _Residuals(pb, setup.h_img, setup.h_pt, setup.height, c)
+    layout = _layout(n_img, pb.obs_img, setup.h_img, setup.used, bool(c.refine_normals))
     w_n = 0.0 if (c.normal_sigma_deg is None or not c.refine_normals) else float(np.radians(c.normal_sigma_deg)) ** -2
-    rows_n = np.flatnonzero(layout.normal_idx[:, 0] >= 0)
-
-    def total(R, cc, X, N):
-        cost, state = residuals.evaluate(R, cc, X, N)
-        d = N[rows_n] - n_mean
-        return cost + 0.5 * w_n * float((d * d).sum()), state
-
-    cost, state = total(R, cc, X, N)
-    cost0, lam, nu, accepted, it = cost, 1e-4, 2.0, 0, 0
-    ftol = float(c.function_tolerance)
-    lin = None
-    from scipy.spatial.transform import Rotation
-
-    for it in range(int(c.max_iterations)):
-        if lin is None:
-            tangents = _tangents(N)
-            huv, guv, a_r, a_x = residuals.linearise(state, R, N, tangents)
-            S, g_r, V, g_x, hrx = solver.normal_equations(huv, guv, a_r, a_x)
-            # the normal prior: 0.5 w_n |n - n_mean|^2, d n / d delta = tangents
-            idx = layout.normal_idx[rows_n]
-            g_n = w_n * np.einsum("kij,ki->kj", tangents[rows_n], N[rows_n] - n_mean)
-            S[idx.ravel(), idx.ravel()] += w_n
-            np.add.at(g_r, idx.ravel(), g_n.ravel())
-            lin = (huv, guv, a_r, a_x, S, g_r, V, g_x, hrx, idx, g_n)
-        huv, guv, a_r, a_x, S, g_r, V, g_x, hrx, idx, g_n = lin
-        dr, dx = solver.solve(S, g_r, V, g_x, hrx, lam)
-        full = np.concatenate([dr, [0.0]])
-        duv = (a_r @ full[layout.ridx][:, :, None])[..., 0] + (a_x @ dx[obs.pt][:, :, None])[..., 0]
-        d_n = full[idx]
-        pred = -(np.einsum("mk,mk->", guv, duv) + 0.5 * np.einsum("mk,mk->", duv, (huv @ duv[:, :, None])[..., 0])
-                 + float((g_n * d_n).sum()) + 0.5 * w_n * float((d_n * d_n).sum()))
-        if pred <= ftol * cost:
-            break
-        dp = full[np.where(layout.pose_idx >= 0, layout.pose_idx, layout.dummy)]
-        dn = full[np.where(layout.normal_idx >= 0, layout.normal_idx, layout.dummy)]
-        N2 = N + (tangents @ dn[:, :, None])[..., 0]
-        N2 /= np.linalg.norm(N2, axis=1, keepdims=True)
-        cand = (Rotation.from_rotvec(dp[:, :3]).as_matrix() @ R, cc + dp[:, 3:], X + dx, N2)
-        new_cost, new_state = total(*cand)
-        actual = cost - new_cost
-        gain = actual / pred
-        accept = actual > 0 and gain > 1e-3
-        lam, nu = (float(v) for v in update_damping(lam, nu, accept, gain))
-        log.debug("height-prior BA it %d: cost %.6g pred %.4g actual %.4g lam %.3g", it, cost, pred, actual, lam)
-        if accept:
-            R, cc, X, N = cand
-            state, lin = new_state, None
-            accepted += 1
-            done = actual <= ftol * cost
-            cost = new_cost
-            if done:
-                break
-        elif lam > 1e16:
-            break
-    _write_back(rec, pb, R, cc, pb.intr, X, np.arange(len(pb.point_ids)),
-                SimpleNamespace(refine_extrinsics=True, refine_intrinsics=False))
-    Xc1 = np.einsum("mij,mj->mi", R[pb.obs_img[road_obs]], X[pb.obs_pt[road_obs]] - cc[pb.obs_img[road_obs]])
-    _, heights1 = _frame_planes(Xc1, pb.obs_img[road_obs], n_img, rc, c)
+    problem = _HeightPriorProblem(residuals, layout, setup.n_median, w_n)
+    err0 = _reprojection(pb, pb.R, pb.c, pb.X)
+    run = minimise(problem, (pb.R.copy(), pb.c.copy(), pb.X.copy(), setup.normals), int(c.max_iterations),
+                   float(c.function_tolerance), name="height-prior BA")
+    R, cc, X, _ = run.params
+    write_back(rec, pb, R, cc, X, np.arange(len(pb.point_ids)))
+    ro = setup.road_obs
+    Xc1 = np.einsum("mij,mj->mi", R[pb.obs_img[ro]], X[pb.obs_pt[ro]] - cc[pb.obs_img[ro]])
+    _, heights1 = _frame_planes(Xc1, pb.obs_img[ro], n_img, rc, c)
     err1 = _reprojection(pb, R, cc, X)
     stats.update({
         "applied": True,
         "height_spread_after": _relative_spread(heights1),
         "reprojection_error_before_px": err0, "reprojection_error_after_px": err1,
-        "initial_cost": float(cost0), "final_cost": float(cost),
-        "iterations": int(it + 1), "accepted_steps": int(accepted),
+        "initial_cost": run.initial_cost, "final_cost": run.final_cost,
+        "iterations": int(run.iterations), "accepted_steps": int(run.accepted_steps),
         "time_s": time.perf_counter() - t0,
     })
     log.info("height-prior BA: %d images, %d height residuals; camera-height spread %.1f %% -> %.1f %%; "
-             "reprojection error %.3f -> %.3f px; %d iterations, %.1f s", n_img, len(h_img),
+             "reprojection error %.3f -> %.3f px; %d iterations, %.1f s", n_img, len(setup.h_img),
              100 * stats["height_spread_before"], 100 * stats["height_spread_after"], err0, err1,
              stats["iterations"], stats["time_s"])
     return stats
 
 
 def _reprojection(pb, R, cc, X) -> float:
-    uv, _, ok = _project(R, cc, pb.intr, X, pb.obs_img, pb.obs_pt, pb.cam_of_image)
+    uv, _, ok = project(R, cc, pb.intr, X, pb.obs_img, pb.obs_pt, pb.cam_of_image)
     e = np.linalg.norm(uv - pb.obs_xy, axis=1)[ok]
     return float(e.mean()) if len(e) else float("nan")

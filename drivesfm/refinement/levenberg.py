@@ -1,7 +1,20 @@
-"""The Levenberg-Marquardt damping update shared by keypoint and bundle adjustment."""
+"""The Levenberg-Marquardt solver both bundle adjustments use: one loop, one damped Schur solve.
+
+:func:`minimise` is the loop (damping, predicted decrease, accept/reject, the tolerances
+and the exits) for any problem with the :class:`Problem` methods; :class:`SchurSolver`
+builds the normal equations of image-space residuals and solves the damped system with
+the Schur complement on the points. :func:`update_damping` is the damping rule, shared
+with the keypoint adjustment (which runs many small problems at once).
+"""
 from __future__ import annotations
 
+import logging
+from dataclasses import dataclass
+from typing import Any, Protocol
+
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 
 def update_damping(lam, nu, accepted, gain):
@@ -17,3 +30,190 @@ def update_damping(lam, nu, accepted, gain):
     with np.errstate(over="ignore", invalid="ignore"):
         shrink = np.maximum(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
     return np.where(accepted, lam * shrink, lam * nu), np.where(accepted, 2.0, nu * 2.0)
+
+
+@dataclass
+class Step:
+    """A proposed step: the candidate parameters, the decrease the local model predicts,
+    and the step's and the current parameters' norms (for the parameter tolerance)."""
+
+    params: Any
+    predicted: float
+    norm: float
+    params_norm: float
+
+
+class Problem(Protocol):
+    """What :func:`minimise` needs of a least-squares problem (parameters are opaque to it)."""
+
+    def evaluate(self, params) -> tuple[float, Any]:
+        """``(cost, state)`` at ``params``; ``state`` feeds :meth:`linearise`."""
+
+    def linearise(self, params, state) -> Any:
+        """The local model at ``params`` (normal equations), reused until a step is accepted."""
+
+    def propose(self, params, state, lin, lam: float) -> Step:
+        """The step of the system damped by ``lam``."""
+
+
+@dataclass
+class Result:
+    params: Any
+    state: Any
+    initial_cost: float
+    final_cost: float
+    iterations: int
+    accepted_steps: int
+
+
+#: Damping of the first step, and the damping beyond which a rejected step ends the run.
+INITIAL_DAMPING, MAX_DAMPING = 1e-4, 1e16
+#: The least fraction of the predicted decrease a step must achieve to be accepted.
+MIN_GAIN = 1e-3
+
+
+def minimise(problem: Problem, params, max_iterations: int, function_tolerance: float,
+             parameter_tolerance: float = 0.0, name: str = "LM") -> Result:
+    """Levenberg-Marquardt from ``params``.
+
+    Stops when the local model predicts less than ``function_tolerance * cost``, when an
+    accepted step gains less than that or is no longer than ``parameter_tolerance *
+    (|x| + parameter_tolerance)`` (Ceres' semantics), when the damping exceeds
+    :data:`MAX_DAMPING`, or after ``max_iterations``.
+    """
+    cost, state = problem.evaluate(params)
+    cost0, lam, nu = cost, INITIAL_DAMPING, 2.0
+    ftol, ptol = float(function_tolerance), float(parameter_tolerance)
+    it, accepted, lin = 0, 0, None
+    for it in range(int(max_iterations)):
+        if lin is None:
+            lin = problem.linearise(params, state)
+        step = problem.propose(params, state, lin, lam)
+        if not step.predicted > ftol * cost:
+            break   # the model predicts no useful decrease: converged
+        new_cost, new_state = problem.evaluate(step.params)
+        actual = cost - new_cost
+        gain = actual / step.predicted
+        log.debug("%s it %d: cost %.6g pred %.4g actual %.4g lam %.3g", name, it, cost, step.predicted,
+                  actual, lam)
+        accept = actual > 0 and gain > MIN_GAIN
+        lam, nu = (float(v) for v in update_damping(lam, nu, accept, gain))
+        if accept:
+            params, state, lin = step.params, new_state, None
+            accepted += 1
+            done = actual <= ftol * cost or step.norm <= ptol * (step.params_norm + ptol)
+            cost = new_cost
+            if done:
+                break
+        elif lam > MAX_DAMPING:
+            break
+    return Result(params, state, float(cost0), float(cost), it + 1, accepted)
+
+
+class SchurSolver:
+    """Normal equations and damped steps, with the Schur complement on the points (3x3 blocks).
+
+    The reduced camera system is ``S - W V^-1 W^T``. Its second term is summed over the
+    pairs of observations of one point: observations a and b of point p add
+    ``W_a V_p^-1 W_b^T`` at the parameter rows of a and the columns of b. The pairs,
+    keyed by which parameter rows their two observations have, are found once with a
+    sparse 0/1 matrix that sums each key's products; a solve forms the small products in
+    batches and multiplies (one solve of the default's height prior 0.45 -> 0.30 s against
+    the sparse product ``Y W^T``, whose symbolic phase alone cost as much as its numeric one).
+    """
+
+    _BATCH = 1 << 15   # pairs per batch: bounds the memory of the (nc x nc) products
+
+    def __init__(self, obs, layout, n_pts: int):
+        """``obs.pt``: each observation's point; ``layout.ridx`` (M, nc): its camera-side
+        parameter indices (``layout.nr`` where fixed); ``n_pts``: the number of points."""
+        import scipy.sparse as sp
+
+        self.op, self.ridx, self.nr, self.n_pts = obs.pt, layout.ridx, layout.nr, n_pts
+        n_obs = len(self.op)
+        size = self.nr + 1
+        rows, grp = np.unique(self.ridx, axis=0, return_inverse=True)
+        grp = grp.ravel().astype(np.int64)
+        # every pair a < b (in point order) of observations of the same point
+        order = np.argsort(self.op, kind="stable")
+        counts = np.bincount(self.op, minlength=n_pts)
+        first = np.repeat(np.cumsum(counts) - counts, counts)
+        pos = np.arange(n_obs)
+        later = first + counts[self.op[order]] - pos - 1
+        a = np.repeat(pos, later)
+        b = a + 1 + np.arange(len(a)) - np.repeat(np.cumsum(later) - later, later)
+        self.point_order, self.pa, self.pb = order, a, b   # pairs index the point-ordered observations
+        keys, key_of_pair = np.unique(grp[order[a]] * len(rows) + grp[order[b]], return_inverse=True)
+        key_of_pair = key_of_pair.ravel()
+        self.batches = []   # (first pair, end, the batch's key-summing matrix)
+        for lo in range(0, len(a), self._BATCH):
+            k = key_of_pair[lo:lo + self._BATCH]
+            self.batches.append((lo, lo + len(k), sp.csr_matrix(
+                (np.ones(len(k)), (k, np.arange(len(k)))), shape=(len(keys), len(k)))))
+        ga, gb = keys // len(rows), keys % len(rows)
+        self.pair_slots = (rows[ga][:, :, None] * size + rows[gb][:, None, :]).ravel()
+        # each observation with itself, summed per row group
+        self.diag_sum = sp.csr_matrix((np.ones(n_obs), (grp, pos)), shape=(len(rows), n_obs))
+        self.diag_slots = (rows[:, :, None] * size + rows[:, None, :]).ravel()
+
+    def normal_equations(self, huv, guv, a_r, a_x):
+        op, ridx, nr, n_pts = self.op, self.ridx, self.nr, self.n_pts
+        art = a_r.transpose(0, 2, 1)
+        hx = huv @ a_x                                          # (M,2,3)
+        hr = art @ (huv @ a_r)                                  # (M,nc,nc)
+        hrx = art @ hx                                          # (M,nc,3)
+        hxx = a_x.transpose(0, 2, 1) @ hx                       # (M,3,3)
+        gr = (art @ guv[:, :, None])[..., 0]
+        gx = (a_x.transpose(0, 2, 1) @ guv[:, :, None])[..., 0]
+        size = nr + 1
+        ii = (ridx[:, :, None] * size + ridx[:, None, :]).ravel()
+        S = np.bincount(ii, weights=hr.ravel(), minlength=size * size).reshape(size, size)
+        g_r = np.bincount(ridx.ravel(), weights=gr.ravel(), minlength=size)
+        V = np.stack([np.bincount(op, weights=hxx[:, a, b], minlength=n_pts)
+                      for a in range(3) for b in range(3)], 1).reshape(n_pts, 3, 3)
+        g_x = np.stack([np.bincount(op, weights=gx[:, a], minlength=n_pts) for a in range(3)], 1)
+        return S[:nr, :nr], g_r[:nr], V, g_x, hrx
+
+    def reduced_coupling(self, hrx, Y):
+        """``W V^-1 W^T`` (nr x nr) from ``hrx`` = W's blocks and ``Y`` = ``hrx @ V^-1`` per observation."""
+        size = self.nr + 1
+        nc = hrx.shape[1]
+        ht = np.ascontiguousarray(hrx.transpose(0, 2, 1))
+        y_p, ht_p = Y[self.point_order], ht[self.point_order]   # a point's observations adjacent
+        acc = np.zeros((len(self.pair_slots) // (nc * nc), nc * nc))
+        prod = np.empty((min(self._BATCH, len(self.pa)), nc, nc))
+        for lo, hi, key_sum in self.batches:   # a preallocated product: allocation cost as much
+            k = hi - lo
+            np.matmul(y_p[self.pa[lo:hi]], ht_p[self.pb[lo:hi]], out=prod[:k])
+            acc += key_sum @ prod[:k].reshape(k, nc * nc)
+        off = np.bincount(self.pair_slots, weights=acc.ravel(), minlength=size * size).reshape(size, size)
+        own = self.diag_sum @ (Y @ ht).reshape(len(Y), nc * nc)
+        diag = np.bincount(self.diag_slots, weights=own.ravel(), minlength=size * size).reshape(size, size)
+        return (off + off.T + diag)[:self.nr, :self.nr]
+
+    def solve(self, S, g_r, V, g_x, hrx, lam):
+        """Camera step ``dr`` and point step ``dx`` of the damped system (Schur complement)."""
+        op, ridx, nr, n_pts = self.op, self.ridx, self.nr, self.n_pts
+        dV = np.clip(np.einsum("pii->pi", V), 1e-6, 1e32)
+        Vinv = np.linalg.inv(V + lam * dV[:, :, None] * np.eye(3))
+        if nr:
+            import scipy.linalg
+
+            dS = np.clip(np.diag(S), 1e-6, 1e32)
+            Y = hrx @ Vinv[op]                                   # (M,nc,3)
+            Sch = S + np.diag(lam * dS) - self.reduced_coupling(hrx, Y)
+            y = (Y @ g_x[op][:, :, None])[..., 0]
+            rhs = -(g_r - np.bincount(ridx.ravel(), weights=y.ravel(), minlength=nr + 1)[:nr])
+            try:
+                dr = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Sch, lower=True, check_finite=False),
+                                            rhs, check_finite=False)
+            except (np.linalg.LinAlgError, ValueError):
+                dr = np.linalg.lstsq(Sch, rhs, rcond=None)[0]
+            full = np.concatenate([dr, [0.0]])
+            w = (hrx.transpose(0, 2, 1) @ full[ridx][:, :, None])[..., 0]      # (M,3)
+            wt = np.stack([np.bincount(op, weights=w[:, k], minlength=n_pts) for k in range(3)], 1)
+        else:
+            dr = np.zeros(0)
+            wt = np.zeros((n_pts, 3))
+        dx = (Vinv @ (-g_x - wt)[:, :, None])[..., 0]
+        return dr, dx
