@@ -264,6 +264,7 @@ stages:
       cmd: python -m stages.evaluate ${key}
       deps:
         - stages/evaluate.py
+        - drivesfm/metrics.py
         - drivesfm/evaluation.py
         - drivesfm/mapping.py
         - data/sequence/frames.txt
@@ -338,6 +339,8 @@ stages:
     deps:
       - stages/report.py
       - drivesfm/report.py
+      - drivesfm/figures.py
+      - drivesfm/provenance.py
       - drivesfm/evaluation.py
       - data/sequence
       - data/masks

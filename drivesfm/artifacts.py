@@ -46,6 +46,7 @@ import numpy as np
 from .io import ImageFile, InputError, atomic_path, encode_png, read_json, write_json
 
 SEQUENCE = Path("data/sequence")
+FRAME_LIST = SEQUENCE / "frames.txt"  # the frame names, in order (drivesfm.sequence)
 MASKS = Path("data/masks")
 LABELS = MASKS / "labels"  # the segment stage's per-frame Cityscapes trainIds
 METRICS = Path("metrics")
@@ -68,6 +69,11 @@ ORTHOPHOTO = "orthophoto.png"
 SURFACE = "surface.ply"
 ROAD_TRAJECTORY = "trajectory.txt"  # road/<variant>/: the drift-corrected path (poses.txt format), metres
 KEYPOINT_STATES = "states.h5"  # features/moving: a policy-`moving` state per keypoint of features/all
+# eval/<variant>/: the final estimate under the headline alignment (poses.txt format), and the two DVC
+# plots: per-frame ATE and RPE, top-view positions of the ground truth and that estimate
+EVAL_TRAJECTORY = "trajectory.txt"
+EVAL_FRAMES = "frames.csv"
+EVAL_TOP_VIEW = "top_view.csv"
 
 
 def keypoints_dir(keypoints: str) -> Path:

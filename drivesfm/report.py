@@ -1,7 +1,9 @@
-"""The markdown report: ablation table, road scale, trajectory plots, road surface, per-frame errors, masking.
+"""The markdown report: Table 1 (the paper's columns), then scale, drift, details, figures, masking.
 
 Everything here reads finished artifacts (metrics, aligned trajectories, road
-results, masks, features); nothing is recomputed.
+results, masks, features); nothing is recomputed. :func:`write_report` is the
+``report`` stage: the figures (:mod:`drivesfm.figures`), the document, and what it was
+made from (:mod:`drivesfm.provenance`).
 """
 from __future__ import annotations
 
@@ -9,12 +11,15 @@ import importlib.metadata
 import platform
 import subprocess
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 import numpy as np
+import yaml
 
-from .evaluation import top_view, top_view_axes
+from . import artifacts, datasets, evaluation, figures
+from .io import atomic_path, read_json, remove_output
+from .provenance import UNPRINTED_PARAMS, params_digest, printed_params, stamp, stamp_line
+from .sequence import Sequence, read_poses
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -25,16 +30,6 @@ default_conf = {
 
 PACKAGES = ("pycolmap", "numpy", "scipy", "opencv-python-headless", "onnxruntime", "evo",
             "dvc", "hydra-core", "pandas", "matplotlib", "plyfile", "rerun-sdk")
-
-
-def pyplot():
-    """matplotlib's pyplot on the Agg backend (imported on first use: it is slow to import)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def fmt(x, digits: int = 3) -> str:
@@ -48,45 +43,61 @@ def fmt(x, digits: int = 3) -> str:
 ALIGNMENT_NAMES = {"sim3": "Sim(3)", "se3_road_scale": "SE(3) at the road scale",
                    "se3_path_length": "SE(3) at the path-length scale"}
 
-TABLE_COLUMNS = ["Method", "ATE (m)", "Time (min)", "Registered", "Pairs", "Road scale", "Scale error (%)",
-                 "ATE Sim(3) (m)", "ATE SE(3) road scale (m)", "ATE path length (m)",
-                 "Drift-corrected by camera height: ATE Sim(3) (m)", "Drift-corrected by camera height: ATE SE(3) (m)"]
+#: Table 1 as the paper prints it: one ATE (the headline alignment), the time, registered frames, pairs.
+TABLE_COLUMNS = ["Method", "ATE (m)", "Time (min)", "Registered", "Pairs"]
 
 
 def table_rows(metrics: list[dict]) -> pd.DataFrame:
-    """The ablation table: Method | ATE (m) (the headline alignment) | Time (min) | Registered | Pairs,
-    then the metric scale from the road (or "no scale"), its error against the Sim(3) scale,
-    and the ATE under each alignment; last, the ATE of the path drift-corrected with the camera-height
-    prior (not the SfM result: :mod:`drivesfm.scale_drift`), after Sim(3) and at its own metric scale."""
+    """Table 1: Method | ATE (m) (the headline alignment, ``evaluation.alignment``) | Time (min) |
+    Registered | Pairs."""
     import pandas as pd
 
-    rows = []
-    for m in metrics:
-        road_scale = m.get("road_scale")
-        rows.append({
-            "Method": m["label"],
-            "ATE (m)": fmt(m["ate_rmse_m"], 4),
-            "Time (min)": fmt(m["time_min"], 2),
-            "Registered": f"{m['num_registered']}/{m['num_frames']}",
-            "Pairs": str(m["num_pairs"]),
-            "Road scale": "no scale" if road_scale is None else fmt(road_scale, 4),
-            "Scale error (%)": fmt(m.get("road_scale_error_pct"), 2),
-            "ATE Sim(3) (m)": fmt(m.get("ate_sim3_rmse_m"), 4),
-            "ATE SE(3) road scale (m)": fmt(m.get("ate_se3_road_scale_rmse_m"), 4),
-            "ATE path length (m)": fmt(m.get("ate_se3_path_length_rmse_m"), 4),
-            TABLE_COLUMNS[-2]: fmt(m.get("ate_drift_corrected_sim3_rmse_m"), 4),
-            TABLE_COLUMNS[-1]: fmt(m.get("ate_drift_corrected_se3_rmse_m"), 4),
-        })
-    return pd.DataFrame(rows, columns=TABLE_COLUMNS)
+    return pd.DataFrame([{"Method": m["label"], "ATE (m)": fmt(m["ate_rmse_m"], 4),
+                          "Time (min)": fmt(m["time_min"], 2),
+                          "Registered": f"{m['num_registered']}/{m['num_frames']}",
+                          "Pairs": str(m["num_pairs"])} for m in metrics], columns=TABLE_COLUMNS)
 
 
-NO_GT_COLUMNS = ["Method", "Registered", "Models", "Reproj. error (px)", "Path length", "Road scale",
-                 "Scale spread (%)", "Time (min)"]
+#: The ATE under each alignment (``evaluation.alignment``), as metrics key and column.
+ALIGNMENT_COLUMNS = {"sim3": ("ate_sim3_rmse_m", "ATE Sim(3) (m)"),
+                     "se3_road_scale": ("ate_se3_road_scale_rmse_m", "ATE SE(3) road scale (m)"),
+                     "se3_path_length": ("ate_se3_path_length_rmse_m", "ATE path length (m)")}
+
+
+def scale_rows(metrics: list[dict], headline: str = "sim3") -> pd.DataFrame:
+    """The scale table: Method | Road scale (or "no scale") | its error against the Sim(3) scale | the ATE
+    under the two alignments that are not Table 1's (``headline``)."""
+    import pandas as pd
+
+    others = [a for a in ALIGNMENT_COLUMNS if a != headline]
+    columns = ["Method", "Road scale", "Scale error (%)", *(ALIGNMENT_COLUMNS[a][1] for a in others)]
+    rows = [{"Method": m["label"],
+             "Road scale": "no scale" if m.get("road_scale") is None else fmt(m["road_scale"], 4),
+             "Scale error (%)": fmt(m.get("road_scale_error_pct"), 2),
+             **{ALIGNMENT_COLUMNS[a][1]: fmt(m.get(ALIGNMENT_COLUMNS[a][0]), 4) for a in others}}
+            for m in metrics]
+    return pd.DataFrame(rows, columns=columns)
+
+
+DRIFT_COLUMNS = ["Method", "ATE Sim(3) (m)", "ATE SE(3) at its own scale (m)"]
+
+
+def drift_rows(metrics: list[dict]) -> pd.DataFrame:
+    """The ATE of the path drift-corrected with the camera-height prior (not the SfM result:
+    :mod:`drivesfm.scale_drift`), after Sim(3) and at its own metric scale (its scale error: :func:`drift_table`)."""
+    import pandas as pd
+
+    return pd.DataFrame([{"Method": m["label"], DRIFT_COLUMNS[1]: fmt(m.get("ate_drift_corrected_sim3_rmse_m"), 4),
+                          DRIFT_COLUMNS[2]: fmt(m.get("ate_drift_corrected_se3_rmse_m"), 4)}
+                         for m in metrics], columns=DRIFT_COLUMNS)
+
+
+NO_GT_COLUMNS = ["Method", "Registered", "Models", "Reproj. error (px)", "Path length", "Time (min)"]
 
 
 def no_gt_table_rows(metrics: list[dict]) -> pd.DataFrame:
-    """The table of a run without ground truth: what can be measured without it. Path length in metres
-    at the road scale (model units without one)."""
+    """Table 1 of a run without ground truth: what can be measured without it. Path length in metres
+    at the road scale (model units without one); the scale and its spread are in the road table."""
     import pandas as pd
 
     rows = []
@@ -97,8 +108,6 @@ def no_gt_table_rows(metrics: list[dict]) -> pd.DataFrame:
             "Method": m["label"], "Registered": f"{m['num_registered']}/{m['num_frames']}",
             "Models": str(m["num_models"]), "Reproj. error (px)": fmt(m.get("reprojection_error_px")),
             "Path length": length if length == "—" else f"{length} {units}",
-            "Road scale": "no scale" if m.get("road_scale") is None else fmt(m["road_scale"], 4),
-            "Scale spread (%)": fmt(m.get("road_scale_spread_pct"), 2),
             "Time (min)": fmt(m["time_min"], 2),
         })
     return pd.DataFrame(rows, columns=NO_GT_COLUMNS)
@@ -263,159 +272,6 @@ def road_table(metrics: list[dict], roads: list[dict]) -> list[str]:
         "scale. The camera height at the Sim(3) scale is what the road planes measure once the ground "
         "truth fixes the scale: a check of the configured height.", ""]
 
-def plot_trajectories(path: Path, gt: dict[str, np.ndarray], aligned: dict[str, dict],
-                      labels: dict[str, str], alignment: str = "Sim(3)") -> None:
-    """Top view of ground truth vs each variant's aligned estimate, side by side."""
-    gt_poses = np.array([gt[n] for n in gt]).reshape(-1, 4, 4)
-    axes2 = top_view_axes(gt_poses)
-    origin = gt_poses[0, :3, 3] if len(gt_poses) else np.zeros(3)
-    gt_2d = top_view(gt_poses[:, :3, 3], axes2, origin)
-    own_view = not len(gt_poses)  # no ground truth: each estimate in its own top view
-    plt = pyplot()
-    fig, axs = plt.subplots(1, len(aligned), figsize=(5 * len(aligned), 4.6), squeeze=False)
-    for ax, (variant, traj) in zip(axs[0], aligned.items()):
-        if len(gt_2d):
-            ax.plot(gt_2d[:, 0], gt_2d[:, 1], "-", color="0.3", lw=2, label="ground truth")
-        if traj:
-            poses = np.array([traj[n] for n in traj])
-            if own_view:
-                axes2, origin = top_view_axes(poses), poses[0, :3, 3]
-            est_2d = top_view(poses[:, :3, 3], axes2, origin)
-            ax.plot(est_2d[:, 0], est_2d[:, 1], ".", ms=3, color="tab:red", label=f"estimate ({alignment})")
-        else:
-            ax.text(0.5, 0.5, "no estimate" if not len(gt_2d) else "no aligned estimate",
-                    transform=ax.transAxes, ha="center")
-        ax.set_title(labels[variant])
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("m")
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_road_surfaces(path: Path, surfaces: dict[str, dict], labels: dict[str, str]) -> None:
-    """Each variant's orthophoto (metres, contrast-stretched) with its camera path, or why there is none.
-
-    ``surfaces[variant]``: ``{"image": (H, W) uint8 or None, "extent": [l, r, b, t], "path": (F, 2),
-    "reason": str}``.
-    """
-    plt = pyplot()
-    fig, axs = plt.subplots(len(surfaces), 1, figsize=(10, 4.2 * len(surfaces)), squeeze=False)
-    for ax, (variant, s) in zip(axs[:, 0], surfaces.items()):
-        ax.set_title(labels[variant])
-        if s.get("image") is None:
-            ax.text(0.5, 0.5, f"no road surface: {s.get('reason')}", transform=ax.transAxes, ha="center",
-                    wrap=True)
-            ax.axis("off")
-            continue
-        img = s["image"].astype(float)
-        seen = img > 0
-        lo, hi = np.percentile(img[seen], [1, 99.5]) if seen.any() else (0, 255)
-        shown = np.clip((img - lo) / max(hi - lo, 1), 0, 1)
-        rgba = np.dstack([shown] * 3 + [seen.astype(float)])
-        ax.set_facecolor("black")
-        ax.imshow(rgba, extent=s["extent"], interpolation="antialiased")
-        if len(s["path"]):
-            ax.plot(s["path"][:, 0], s["path"][:, 1], "-", color="tab:red", lw=0.8, label="camera path")
-            ax.legend(loc="upper right", fontsize=8)
-        ax.set_aspect("equal")
-        ax.set_xlabel("m")
-        ax.set_ylabel("m")
-    fig.tight_layout()
-    fig.savefig(path, dpi=150)
-    plt.close(fig)
-
-
-def plot_camera_heights(path: Path, heights: dict[str, pd.DataFrame], names: list[str], labels: dict[str, str],
-                        known: float | None) -> None:
-    """Each frame's camera height above its road plane, in metres at the variant's road scale;
-    ``known`` None (no known height, no scale): relative to the variant's median height."""
-    index = {n: i for i, n in enumerate(names)}
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(10, 3.2))
-    column = "height_m" if known is not None else "height"
-    for variant, df in heights.items():
-        df = df.dropna(subset=[column])
-        if not df.empty:
-            values = df[column] if known is not None else df[column] / df[column].median()
-            ax.plot(df["name"].map(index), values, ".", ms=3, label=labels[variant])
-    ax.axhline(1.0 if known is None else known, color="0.3", lw=1, ls="--",
-               label="median" if known is None else f"known height {known:g} m")
-    ax.set_xlabel("frame index")
-    ax.set_ylabel("camera height (m)" if known is not None else "camera height / median")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_frame_errors(path: Path, frames: dict[str, pd.DataFrame], labels: dict[str, str]) -> None:
-    """Per-frame ATE (after alignment) and translation RPE of each variant over the sequence.
-
-    ``frames``: per variant the rows ``frame, name, error (ATE | RPE), error_m`` of
-    ``eval/<variant>/frames.csv``.
-    """
-    plt = pyplot()
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
-    for variant, df in frames.items():
-        for ax, error in ((ax1, "ATE"), (ax2, "RPE")):
-            rows = df[df["error"] == error].dropna(subset=["error_m"])
-            if len(rows):
-                ax.plot(rows["frame"], rows["error_m"], lw=1, label=labels[variant])
-    ax1.set_ylabel("ATE (m)")
-    ax2.set_ylabel("RPE translation (m)")
-    ax2.set_xlabel("frame index")
-    for ax in (ax1, ax2):
-        if ax.get_legend_handles_labels()[0]:
-            ax.set_yscale("log")
-        ax.grid(alpha=0.3)
-    if ax1.get_legend_handles_labels()[0]:
-        ax1.legend(fontsize=8)
-    else:
-        ax1.text(0.5, 0.5, "no per-frame errors (no variant was evaluated)", transform=ax1.transAxes,
-                 ha="center")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-#: How the masking figure draws each kind of keypoint: (colour, marker).
-KEYPOINT_STYLES = {
-    "kept": ("lime", "."), "dropped": ("red", "x"),
-    "kept (dynamic class, agrees with the static scene)": ("cyan", "o"),
-    "dropped: moving": ("red", "x"), "dropped: unsure": ("orange", "x"),
-}
-
-
-def plot_masking(path: Path, images: list[np.ndarray], masks: list[np.ndarray],
-                 groups: list[dict[str, np.ndarray]], titles: list[str]) -> None:
-    """Frames with the dynamic mask and their keypoints, one colour per kind
-    (``groups[k]``: kind -> (N, 2) COLMAP keypoints, kinds of :data:`KEYPOINT_STYLES`)."""
-    plt = pyplot()
-    fig, axs = plt.subplots(len(images), 1, figsize=(10, 2.9 * len(images)), squeeze=False)
-    for ax, img, mask, group, title in zip(axs[:, 0], images, masks, groups, titles):
-        rgb = np.dstack([img] * 3) if img.ndim == 2 else img.copy()
-        overlay = rgb.astype(float)
-        overlay[mask] = 0.6 * overlay[mask] + 0.4 * np.array([255.0, 0, 255.0])
-        ax.imshow(overlay.astype(np.uint8))
-        for kind, pts in group.items():
-            colour, marker = KEYPOINT_STYLES[kind]
-            # COLMAP keypoints: pixel centres at +0.5; imshow puts them at integers.
-            ax.plot(pts[:, 0] - 0.5, pts[:, 1] - 0.5, marker, ms=2.5 if marker == "." else 3,
-                    color=colour, mfc="none" if marker == "o" else colour,
-                    label=f"{kind} ({len(pts)})")
-        ax.set_title(title, fontsize=9)
-        ax.legend(loc="lower right", fontsize=7)
-        ax.axis("off")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
 def mask_provenance(variants: dict, masks_summary: dict, moving_summary: dict | None) -> list[str]:
     """Markdown lines: which backend, threshold and policy made each variant's keypoint set."""
     b = masks_summary.get("backend", {})
@@ -453,15 +309,6 @@ def mask_provenance(variants: dict, masks_summary: dict, moving_summary: dict | 
         else:
             lines.append(f"| {v['label']} | {kp} | — | — |")
     return lines
-#: Top-level params the report neither prints nor declares: where the work ran changes no result.
-UNPRINTED_PARAMS = ("executor",)
-
-
-def printed_params(params: dict) -> dict:
-    """The params the report prints (and declares in dvc.yaml): all but :data:`UNPRINTED_PARAMS`."""
-    return {k: v for k, v in params.items() if k not in UNPRINTED_PARAMS}
-
-
 def cpu_model() -> str:
     """CPU model name from /proc/cpuinfo (platform.processor() is empty on many Linux systems), with its
     widest SIMD: stages after matching round differently on AVX2 and AVX-512 CPUs (docs/architecture.md)."""
@@ -511,3 +358,160 @@ def recording_lines(variants: list[str], labels: dict[str, str], enabled: bool) 
                   "records the frames, cameras and points).", ""]
     lines += [f"- {labels.get(v, v)}: [`{v}.rrd`]({v}.rrd)" for v in variants]
     return lines + [""]
+
+
+# --------------------------------------------------------------------------- the document
+
+def write_report(params, params_text: str) -> None:
+    """``reports/report.md`` and ``reports/figures/`` from every variant's results (the ``report``
+    stage); ``params_text``: the params.yaml the stage was run with (printed, and its digest recorded)."""
+    sequence = Sequence.load(artifacts.SEQUENCE)
+    variants = list(params.variants)
+    metrics = [read_json(artifacts.metrics_path(v)) for v in variants]
+    labels = {v: params.variants[v].label for v in variants}
+    roads = [artifacts.read_summary(artifacts.road_dir(v)) for v in variants]
+    with_gt = any(m.get("ground_truth", True) for m in metrics)
+    # policy-moving keypoint states only when a variant uses them (features/moving is made anyway)
+    with_moving = any(params.variants[v].keypoints == "moving" for v in variants)
+    raw = yaml.safe_load(params_text)
+    remove_output(artifacts.REPORT)
+    with atomic_path(artifacts.FIGURES, is_dir=True) as fig_dir:
+        figs = figures.write_figures(fig_dir, sequence, variants, labels,
+                                     ALIGNMENT_NAMES[params.evaluation.alignment] if with_gt else "no ground truth",
+                                     params.dataset.get("camera_height"), with_moving)
+    lines = [stamp_line(stamp(raw, variants)), f"# {params.report.title}", "",
+             *header_lines(params, sequence, metrics)]
+    if with_gt:
+        lines += table1_lines(params, metrics, labels, sequence.names)
+        lines += scale_section(params, metrics, roads) + drift_section(metrics, roads)
+    else:
+        lines += no_gt_lines(params, sequence, metrics, labels, variants) + road_table(metrics, roads)
+        lines += drift_table(metrics, roads)
+    lines += details_section(metrics)
+    lines += figure_section(figs) + masking_section(params, variants, with_moving, figs["masking"])
+    lines += recording_lines(variants, labels, params.view.enabled)
+    lines += provenance_section(raw)
+    with atomic_path(artifacts.REPORT) as tmp:
+        tmp.write_text("\n".join(lines))
+
+
+def _height_text(params) -> str:
+    height = params.dataset.get("camera_height")
+    return "not known (`dataset.camera_height`: null)" if height is None else f"{height:g} m"
+
+
+def header_lines(params, sequence: Sequence, metrics: list[dict]) -> list[str]:
+    """The dataset, its frames and ground truth, and where the intrinsics came from."""
+    data_summary = artifacts.read_summary(artifacts.SEQUENCE)
+    return [f"Dataset: **{params.dataset.name}** ({datasets.describe(params.dataset)}), {len(sequence.names)} "
+            f"frames ({data_summary.get('num_frames_with_pose', len(sequence.poses))} with ground truth).", "",
+            *camera_lines(data_summary, sequence.camera, metrics)]
+
+
+def _lines_if_any(lines: list[str]) -> list[str]:
+    return lines + [""] if lines else []
+
+
+def table1_lines(params, metrics: list[dict], labels: dict[str, str], names: list[str]) -> list[str]:
+    """Table 1 as the paper prints it, what its columns are, the frames left out, the published values."""
+    alignment = params.evaluation.alignment
+    lines = ["## Table 1", "", markdown_table(table_rows(metrics)), "",
+             f"ATE: the RMSE of camera positions after {ALIGNMENT_NAMES[alignment]} alignment "
+             f"(`evaluation.alignment: {alignment}`), over the registered frames that have ground truth "
+             "(their number is in the details). Time: every stage a variant needs (segmentation, extraction, "
+             "pairing, matching, refinement, mapping), shared ones included.", ""]
+    lines += _lines_if_any(unregistered_lines(metrics, names))
+    reference = getattr(datasets.dataset_module(params.dataset.name), "reference_results", None)
+    ref = reference(params.dataset) if reference else None
+    return lines + (reference_table(ref, labels) if ref else [])
+
+
+def scale_section(params, metrics: list[dict], roads: list[dict]) -> list[str]:
+    """The metric scale from the road, its error, the ATE under the other alignments, the road table."""
+    return ["## Scale", "", markdown_table(scale_rows(metrics, params.evaluation.alignment)), "",
+            "Road scale: metres per model unit from the road plane and the camera's known height "
+            f"({_height_text(params)}), without ground truth; its error is against the Sim(3) scale. The ATE "
+            "columns are the alignments Table 1 does not use: Sim(3); SE(3) after scaling by the road scale; "
+            "SE(3) after scaling to the ground truth's path length (the reference protocol).", "",
+            *_lines_if_any(no_scale_lines(metrics)), *road_table(metrics, roads)]
+
+
+def drift_section(metrics: list[dict], roads: list[dict]) -> list[str]:
+    """The camera path drift-corrected with the camera-height prior: its ATE and the correction."""
+    return ["## Drift", "", markdown_table(drift_rows(metrics)), "",
+            "Not the SfM result: the ATE of the camera path re-scaled frame by frame with the camera-height "
+            "prior (`road.drift`), after Sim(3) and at its own metric scale with SE(3).", "",
+            *_lines_if_any(no_drift_lines(metrics)), *drift_table(metrics, roads)]
+
+
+def no_gt_lines(params, sequence: Sequence, metrics: list[dict], labels: dict[str, str],
+                variants: list[str]) -> list[str]:
+    """Without ground truth: what is measured without it, and the variants against each other."""
+    aligned = {v: read_poses(artifacts.eval_dir(v) / artifacts.EVAL_TRAJECTORY) for v in variants}
+    units = {v: m.get("path_length_units", "m") for v, m in zip(variants, metrics)}
+    cross = evaluation.cross_ate(sequence.names, aligned, params.evaluation.min_frames)
+    return ["## Table 1", "", markdown_table(no_gt_table_rows(metrics)), "",
+            "No ground truth: no ATE. The table shows what is measured without it: registered frames "
+            "and models, COLMAP's mean reprojection error of the final model, the length of the camera "
+            "path (metres at the road scale, from the road plane and the camera height "
+            f"{_height_text(params)}; model units without a scale) and the time per variant; the road "
+            "scale and its spread are in the road table below.", "",
+            *_lines_if_any(unregistered_lines(metrics, sequence.names)),
+            "### The variants against each other", "", *cross_ate_lines(cross, labels, units),
+            *_lines_if_any(no_scale_lines(metrics))]
+
+
+def details_section(metrics: list[dict]) -> list[str]:
+    return ["## Details", "", *details_table(metrics), "",
+            "Refinement: featuremetric keypoint adjustment before mapping (KA) and bundle "
+            "adjustment after (BA), then a geometric BA in which the camera's height above the "
+            "road is the same in every frame (height, `refine.height_prior`: it holds the scale "
+            "along the route); `-S refine=off` switches all three off. \"ATE before BA\" is the "
+            "model as mapped. Reprojection errors mapped → final are COLMAP's mean over 3D points; "
+            "BA's own are the featuremetric BA's means over the observations it refines.", ""]
+
+
+def figure_section(figs: dict[str, str | None]) -> list[str]:
+    return ["## Trajectories (top view)", "", f"![trajectories](figures/{figs['trajectories']})", "",
+            "## Road surface (top view, metres at the road scale)", "",
+            "Road pixels of every frame projected onto the frame's local road plane, seen from above "
+            "(the sample seen from closest per 5 cm cell); red: the estimated camera path. Straight, "
+            "unbroken lane markings mean that poses and scale agree along the route.", "",
+            f"![road surface](figures/{figs['road_surface']})", "",
+            f"![camera heights](figures/{figs['camera_heights']})", "",
+            "Camera height above the local road plane per frame, in metres at the road scale (the "
+            "median equals the known height by construction; a trend is scale drift).", "",
+            "## Per-frame errors", "", f"![frame errors](figures/{figs['frame_errors']})", ""]
+
+
+def masking_section(params, variants: list[str], with_moving: bool, mask_fig: str | None) -> list[str]:
+    """Which masks and policy made each variant's keypoints, and the masking figure."""
+    lines = []
+    if (artifacts.MASKS / artifacts.SUMMARY).is_file():
+        moving_summary = artifacts.read_summary(artifacts.keypoints_dir("moving")) if with_moving else None
+        lines += ["## Semantic masking", "", "Which masks and which policy made each variant's keypoints:", "",
+                  *mask_provenance({v: dict(params.variants[v]) for v in variants},
+                                   artifacts.read_summary(artifacts.MASKS), moving_summary), ""]
+        if moving_summary:
+            t = moving_summary["counts_total"]
+            lines += [f"Policy moving, all frames: {t['kept_static']} dynamic-class keypoints kept as "
+                      f"static, {t['dropped_moving']} dropped as moving, {t['dropped_unsure']} dropped "
+                      f"as unsure ({t['static_class']} static-class keypoints).", ""]
+    if mask_fig:
+        lines += ["Green: kept keypoints; red: dropped (policy all); with policy moving, cyan "
+                  "circles: dynamic-class keypoints kept as static, red crosses: dropped as moving, "
+                  "orange: dropped as unsure.", "", f"![masking](figures/{mask_fig})", ""]
+    return lines
+
+
+def provenance_section(raw_params: dict) -> list[str]:
+    """Package versions, the CPU, the commit, and the params the report was made from."""
+    lines = ["## Provenance", "",
+             f"Made from the params below (md5 `{params_digest(raw_params)}` of every key but "
+             f"{', '.join(UNPRINTED_PARAMS)}). After a failed run this report and `metrics/` are the last "
+             "complete run's: `python -m drivesfm.provenance` says whether they are from the current "
+             "params.yaml.", "", "| Package | Version |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in versions().items()]
+    return lines + ["", "<details><summary>params.yaml</summary>", "", "```yaml",
+                    yaml.safe_dump(printed_params(raw_params), sort_keys=False).rstrip(),
+                    "```", "", "</details>", ""]

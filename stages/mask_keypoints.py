@@ -12,7 +12,7 @@ from drivesfm.stage import run
 
 
 def main(params, args):
-    names = read_frame_list(artifacts.SEQUENCE / "frames.txt")
+    names = read_frame_list(artifacts.FRAME_LIST)
     source = artifacts.keypoints_dir("all")
     with atomic_path(artifacts.keypoints_dir("static"), is_dir=True) as tmp, \
             executor.start(params.executor) as ex:

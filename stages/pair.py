@@ -11,7 +11,7 @@ from drivesfm.stage import run, variant_arg
 
 def main(params, args):
     name, variant = variant_arg(params, args)
-    names = read_frame_list(artifacts.SEQUENCE / "frames.txt")
+    names = read_frame_list(artifacts.FRAME_LIST)
     with atomic_path(artifacts.pairs_dir(name), is_dir=True) as tmp:
         pair_list = pairs.make_pairs(names, variant.pairs)
         artifacts.write_pairs(tmp / artifacts.PAIRS, pair_list)

@@ -60,13 +60,29 @@ def test_variant_can_be_removed_from_a_sweep():
 @pytest.mark.parametrize("module,group", [(features, "features"), (matching, "matching"),
                                           (mapping, "mapper"), (road, "road")])
 def test_conf_groups_match_code_defaults(module, group):
-    """Presets may only set keys the code knows; the default preset restates the code defaults."""
+    """Presets may only set keys the code knows; the default preset restates the code defaults,
+    value by value, nested ones too (a user reads the preset and sees what runs)."""
     cfg = compose()[group]
-    merged = merge(module.default_conf, cfg, where=group)
-    assert set(cfg) == set(module.default_conf)
-    assert merged is not None
-    if group == "road":  # the road preset restates every default, nested ones too
-        assert cfg == module.default_conf
+    merge(module.default_conf, cfg, where=group, rules=getattr(module, "rules", None))  # known keys only
+    differ = differing_keys(cfg, module.default_conf, group)
+    assert not differ, f"conf/{group} preset and {module.__name__}.default_conf differ: {differ}"
+
+
+def differing_keys(preset, default, where: str) -> list[str]:
+    """Keys (dotted) whose preset value is not the code default's, or that only one of them has."""
+    if isinstance(preset, dict) and isinstance(default, dict):
+        return [k for key in sorted(set(preset) | set(default), key=str)
+                for k in (differing_keys(preset[key], default[key], f"{where}.{key}")
+                          if key in preset and key in default else [f"{where}.{key}"])]
+    same = list(preset) == list(default) if isinstance(default, (list, tuple)) and isinstance(
+        preset, (list, tuple)) else preset == default
+    return [] if same else [f"{where}: {preset!r} != {default!r}"]
+
+
+def test_differing_keys_names_each_difference():
+    assert differing_keys({"a": 1, "b": {"c": [1, 2]}}, {"a": 1, "b": {"c": (1, 2)}}, "g") == []
+    assert differing_keys({"a": 1, "b": {"c": 2}}, {"a": 1.5, "b": {"c": 2, "d": 0}}, "g") == [
+        "g.a: 1 != 1.5", "g.b.d"]
 
 
 def test_unknown_key_is_an_error_naming_it():

@@ -27,9 +27,26 @@ TINY = ["dataset.num_frames=6", "+dataset.width=352", "+dataset.height=94"]
 # --------------------------------------------------------------------------- chunk functions
 
 def _square_plus(state, chunk):
-    """Chunk function: x*x + state; later chunks finish first, so order must be restored."""
-    time.sleep(0.02 * max(0, 5 - chunk[0]) / 5)
+    """Chunk function: x*x + state."""
     return [x * x + (state or 0) for x in chunk]
+
+
+def _shared_events(offset, events, finished, threads=None):
+    """Worker state of :func:`_first_chunk_last`: an offset and the test's shared Event and list."""
+    return offset, events, finished
+
+
+def _first_chunk_last(state, chunk):
+    """x*x + offset, the first chunk held until the second has finished (a shared Event): the
+    results come back out of order on any machine, however loaded."""
+    offset, second_done, finished = state
+    if chunk[0] == 0 and not second_done.wait(timeout=120):
+        raise RuntimeError("the second chunk never finished: the executor ran the chunks one at a time")
+    out = [x * x + offset for x in chunk]
+    finished.append(chunk[0])
+    if chunk[0] != 0 and len(finished) == 1:
+        second_done.set()
+    return out
 
 
 def _chunk_lengths(state, chunk):
@@ -70,12 +87,30 @@ def test_results_come_back_in_input_order(conf):
     assert lazy == [x * x for x in items]
 
 
+def _out_of_order(ex, items: list[int], offset: int) -> tuple[list, list]:
+    """``_first_chunk_last`` over ``items``: (the results, the first item of each chunk as it finished)."""
+    import multiprocessing
+
+    with multiprocessing.Manager() as manager:
+        second_done, finished = manager.Event(), manager.list()
+        got = ex.map(_first_chunk_last, items, executor.Setup(_shared_events, offset, second_done, finished))
+        return got, list(finished)
+
+
+def test_chunks_finished_out_of_order_come_back_in_input_order():
+    with executor.start({"workers": 2, "chunk_size": 3}) as ex:
+        got, finished = _out_of_order(ex, list(range(40)), 3)
+    assert finished[0] != 0 and 0 in finished, finished  # the reordering did happen
+    assert got == [x * x + 3 for x in range(40)]
+
+
 def test_dask_local_cluster_started_by_the_executor_keeps_order():
     """No address: the executor starts a LocalCluster (of threads here: quicker to start)."""
     pytest.importorskip("distributed")
     with executor.start({"backend": "dask", "n_workers": 2, "processes": False, "chunk_size": 2}) as ex:
-        got = ex.map(_square_plus, list(range(20)), executor.Setup(_offset, 1))
+        got, finished = _out_of_order(ex, list(range(20)), 1)
         assert ex.parallelism == 2
+    assert finished[0] != 0 and 0 in finished, finished
     assert got == [x * x + 1 for x in range(20)]
 
 

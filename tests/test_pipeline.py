@@ -164,7 +164,11 @@ def test_repro_writes_report_and_finite_metrics(workspace):
     assert len(moving["counts_per_frame"]) == TINY["num_frames"]
     for fig in ("trajectories.png", "frame_errors.png", "masking.png", "road_surface.png", "camera_heights.png"):
         assert (workspace / "reports" / "figures" / fig).stat().st_size > 1000
-    assert "| Road scale | Scale error (%) | ATE Sim(3) (m) | ATE SE(3) road scale (m) | ATE path length (m) |" in report
+    assert report.splitlines()[2] == "## Table 1"  # after the provenance stamp and the title
+    assert "| Method | ATE (m) | Time (min) | Registered | Pairs |" in report
+    assert "| Method | Road scale | Scale error (%) | ATE SE(3) road scale (m) | ATE path length (m) |" in report
+    proc = sh([sys.executable, "-m", "drivesfm.provenance"], workspace)
+    assert "are from the current params.yaml" in proc.stdout
     for v in variants:
         m = json.loads((workspace / "metrics" / f"{v}.json").read_text())
         assert m["num_frames"] == TINY["num_frames"]
@@ -331,16 +335,64 @@ def test_bad_params_fail_at_the_door_before_any_work(workspace):
     assert "params.yaml not written" in proc.stderr
 
 
+class CreationWatch:
+    """Waits, without polling, for a path matching a glob to be created under a folder: Linux inotify
+    (creations and renames in every folder below, watched as they appear) and the process's pidfd
+    (its end), both in one ``select``."""
+
+    MASK = 0x100 | 0x80  # IN_CREATE | IN_MOVED_TO
+
+    def __init__(self, root: Path):
+        import ctypes
+
+        self.root, self._libc = root, ctypes.CDLL(None, use_errno=True)
+        self.fd = self._libc.inotify_init1(os.O_CLOEXEC | os.O_NONBLOCK)
+        if self.fd < 0:
+            raise OSError(ctypes.get_errno(), "inotify_init1 failed")
+        self._watched: set[Path] = set()
+
+    def _watch_new_folders(self) -> None:
+        for folder in [self.root, *(p for p in self.root.rglob("*") if p.is_dir())]:
+            if folder not in self._watched:  # a folder removed meanwhile fails: nothing to watch
+                if self._libc.inotify_add_watch(self.fd, bytes(folder), self.MASK) >= 0:
+                    self._watched.add(folder)
+
+    def wait(self, pattern: str, proc: subprocess.Popen, timeout: float) -> bool:
+        """True once ``root/pattern`` exists; False if ``proc`` ended first. Every check follows an event."""
+        import select
+
+        pidfd = os.pidfd_open(proc.pid)
+        try:
+            deadline = time.monotonic() + timeout
+            while True:
+                self._watch_new_folders()  # before looking: nothing created in a new folder is missed
+                if list(self.root.glob(pattern)):
+                    return True
+                ready, _, _ = select.select([self.fd, pidfd], [], [], max(0.0, deadline - time.monotonic()))
+                if pidfd in ready or proc.poll() is not None:
+                    return False
+                assert ready, f"nothing matching {pattern} was created in {timeout} s"
+                os.read(self.fd, 1 << 16)
+        finally:
+            os.close(pidfd)
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
 def _signal_when_working(ws: Path, name: str, args: list[str], tmp_glob: str, signum: int):
     """Start a stage, wait for its temporary output, freeze it, send ``signum``, let it go."""
     env = {**os.environ, "DRIVESFM_PROGRESS": "0", "PYTHONPATH": str(ws)}
-    proc = subprocess.Popen([sys.executable, "-m", f"stages.{name}", *args], cwd=ws, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not list(ws.glob(tmp_glob)):
-        assert proc.poll() is None, f"{name} ended before it was signalled: {proc.communicate()}"
-        assert time.monotonic() < deadline, f"{name} wrote no temporary output"
-        time.sleep(0.005)
+    top = ws / tmp_glob.split("/")[0]
+    top.mkdir(exist_ok=True)  # where the stage's temporary output appears (atomic_path makes it anyway)
+    watch = CreationWatch(top)
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", f"stages.{name}", *args], cwd=ws, env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        working = watch.wait(tmp_glob.split("/", 1)[1], proc, timeout=120)
+    finally:
+        watch.close()
+    assert working, f"{name} ended before it was signalled: {proc.communicate()}"
     os.kill(proc.pid, signal.SIGSTOP)  # stopped inside its atomic output, whatever it is doing
     os.kill(proc.pid, signum)
     os.kill(proc.pid, signal.SIGCONT)
@@ -568,7 +620,7 @@ def test_own_frames_without_ground_truth_run_to_a_report(workspace, tmp_path):
         report = (workspace / "reports" / "report.md").read_text()
         assert "Dataset: **images**" in report and "(0 with ground truth)" in report
         assert "No ground truth: no ATE." in report and "| Method | ATE (m) |" not in report
-        assert "| Method | Registered | Models | Reproj. error (px) | Path length | Road scale |" in report
+        assert "| Method | Registered | Models | Reproj. error (px) | Path length | Time (min) |" in report
         assert "### The variants against each other" in report
         assert "Camera: 352x94" in report and "given (`dataset.camera.intrinsics`)" in report
         for v, label in (("temporal", "+temporal"), ("semantic", "+temporal+semantic")):

@@ -40,20 +40,32 @@ def test_top_view_is_the_ground_plane_even_on_a_straight_route():
     np.testing.assert_allclose(top_view_axes(poses), [[1, 0, 0], [0, 1, 0]], atol=1e-9)
 
 
-def test_table_shows_road_scale_columns_and_says_when_there_is_no_scale():
+def test_table1_is_the_papers_and_no_column_is_there_twice():
+    metrics = [{"label": "+temporal", "ate_rmse_m": 0.1, "ate_sim3_rmse_m": 0.1, "time_min": 1.0,
+                "num_registered": 10, "num_frames": 10, "num_pairs": 9, "road_scale": 5.0}]
+    assert list(report.table_rows(metrics).columns) == ["Method", "ATE (m)", "Time (min)", "Registered", "Pairs"]
+    for headline in report.ALIGNMENT_COLUMNS:  # the scale table shows the two alignments Table 1 does not
+        columns = list(report.scale_rows(metrics, headline).columns)
+        assert report.ALIGNMENT_COLUMNS[headline][1] not in columns and len(columns) == len(set(columns)) == 5
+
+
+def test_scale_table_shows_the_road_scale_and_says_when_there_is_none():
     base = {"time_min": 1.0, "num_registered": 10, "num_frames": 10, "num_pairs": 9}
     metrics = [{**base, "label": "+temporal", "ate_rmse_m": 0.1, "road_scale": 5.98765, "road_scale_error_pct": -0.4,
                 "ate_sim3_rmse_m": 0.1, "ate_se3_road_scale_rmse_m": 0.11, "ate_se3_path_length_rmse_m": 0.12},
                {**base, "label": "Baseline", "ate_rmse_m": 0.2, "road_scale": None,
                 "road_scale_reason": "12 road points in the model (min 100)", "ate_sim3_rmse_m": 0.2,
                 "ate_se3_road_scale_rmse_m": None, "ate_se3_path_length_rmse_m": 0.3}]
-    md = report.markdown_table(report.table_rows(metrics))
-    assert "| +temporal | 0.1000 | 1.00 | 10/10 | 9 | 5.9877 | -0.40 | 0.1000 | 0.1100 | 0.1200 |" in md
-    assert "| Baseline | 0.2000 | 1.00 | 10/10 | 9 | no scale | — | 0.2000 | — | 0.3000 |" in md
+    md = report.markdown_table(report.scale_rows(metrics))
+    assert "| Method | Road scale | Scale error (%) | ATE SE(3) road scale (m) | ATE path length (m) |" in md
+    assert "| +temporal | 5.9877 | -0.40 | 0.1100 | 0.1200 |" in md
+    assert "| Baseline | no scale | — | — | 0.3000 |" in md
+    assert "| Baseline | no scale | — | 0.2000 | 0.3000 |" in report.markdown_table(
+        report.scale_rows(metrics, "se3_road_scale"))
     assert report.no_scale_lines(metrics) == ["- Baseline: no scale: 12 road points in the model (min 100)."]
 
 
-def test_drift_corrected_columns_and_table_say_what_was_corrected():
+def test_drift_corrected_table_says_what_was_corrected():
     base = {"time_min": 1.0, "num_registered": 10, "num_frames": 10, "num_pairs": 9, "ate_rmse_m": 0.4,
             "road_scale_error_pct": -0.4, "ate_sim3_rmse_m": 0.4, "ate_se3_road_scale_rmse_m": 0.5,
             "ate_se3_path_length_rmse_m": 0.45}
@@ -63,11 +75,9 @@ def test_drift_corrected_columns_and_table_say_what_was_corrected():
                {**base, "label": "Baseline", "road_scale": 5.0, "drift_corrected": False,
                 "drift_reason": "3 frames with a local road height (min 5): the global scale is kept",
                 "ate_drift_corrected_sim3_rmse_m": 0.4, "ate_drift_corrected_se3_rmse_m": 0.5}]
-    df = report.table_rows(metrics)
-    assert list(df.columns[-2:]) == ["Drift-corrected by camera height: ATE Sim(3) (m)",
-                                     "Drift-corrected by camera height: ATE SE(3) (m)"]
-    md = report.markdown_table(df)
-    assert "| +temporal | 0.4000 | 1.00 | 10/10 | 9 | 5.0000 | -0.40 | 0.4000 | 0.5000 | 0.4500 | 0.2000 | 0.2500 |" in md
+    md = report.markdown_table(report.drift_rows(metrics))
+    assert "| Method | ATE Sim(3) (m) | ATE SE(3) at its own scale (m) |" in md
+    assert "| +temporal | 0.2000 | 0.2500 |" in md
     assert report.no_drift_lines(metrics) == [
         "- Baseline: no drift correction: 3 frames with a local road height (min 5): the global scale is kept."]
     roads = [{"drift": {"applied": True, "num_frames_with_local_height": 9, "num_frames": 10,
@@ -108,8 +118,8 @@ def test_without_ground_truth_the_table_shows_what_needs_none():
                 "reprojection_error_px": 0.7, "path_length": 9.87, "path_length_units": "model units",
                 "road_scale": None, "road_scale_spread_pct": None, "time_min": 1.5}]
     md = report.markdown_table(report.no_gt_table_rows(metrics))
-    assert "| +temporal | 40/41 | 1 | 0.712 | 123.46 m | 0.0123 | 2.35 | 1.25 |" in md
-    assert "| +temporal+semantic | 41/41 | 2 | 0.700 | 9.87 model units | no scale | — | 1.50 |" in md
+    assert "| +temporal | 40/41 | 1 | 0.712 | 123.46 m | 1.25 |" in md
+    assert "| +temporal+semantic | 41/41 | 2 | 0.700 | 9.87 model units | 1.50 |" in md
     assert "ATE" not in md
     labels = {"temporal": "+temporal", "semantic": "+temporal+semantic"}
     lines = "\n".join(report.cross_ate_lines({("temporal", "semantic"): 0.1234, ("semantic", "temporal"): 0.01},
@@ -137,3 +147,29 @@ def test_unregistered_frames_are_named_in_runs():
         "- +temporal: 4 frame(s) not registered: 000010.png, 000020.png–000022.png; without any verified "
         "match (no features: black, blurred, featureless): 000010.png."]
     assert report.frame_spans(names[::2], names, limit=3) == "000000.png, 000002.png, 000004.png and 12 more runs"
+
+
+def test_provenance_says_when_the_report_and_metrics_are_not_from_the_current_params(tmp_path, monkeypatch):
+    """A run that failed after a params change leaves the last report: the check names it and the keys."""
+    import json
+
+    from drivesfm import artifacts, provenance
+
+    monkeypatch.chdir(tmp_path)
+    params = {"seed": 0, "temporal": {"k": 5}, "variants": {"temporal": {"label": "+temporal"}},
+              "executor": {"workers": 1}}
+    artifacts.METRICS.mkdir()
+    artifacts.metrics_path("temporal").write_text(json.dumps({"ate_rmse_m": 0.1}))
+    assert provenance.stale_results(params) == [f"{artifacts.REPORT}: not made yet (dvc repro makes it)"]
+    artifacts.REPORT.parent.mkdir()
+    artifacts.REPORT.write_text("\n".join([provenance.stamp_line(provenance.stamp(params, ["temporal"])), "# r",
+                                           *report.provenance_section(params)[-8:]]))
+    assert provenance.stale_results(params) == []
+    assert provenance.stale_results({**params, "executor": {"workers": 2}}) == []  # where it ran: no result
+    stale = provenance.stale_results({**params, "temporal": {"k": 3}})
+    assert len(stale) == 1 and "made from other params" in stale[0] and stale[0].endswith("keys: temporal.k")
+    artifacts.metrics_path("temporal").write_text(json.dumps({"ate_rmse_m": 0.2}))  # evaluate ran, report not
+    artifacts.metrics_path("baseline").write_text("{}")
+    assert provenance.stale_results(params) == [
+        "metrics/temporal.json: not the one the report was made from (a run stopped between evaluate and report)",
+        "metrics/baseline.json: no variant 'baseline' in params.yaml (left by an earlier run)"]
