@@ -8,6 +8,27 @@
 # Every stage also validates the whole params.yaml before it works (drivesfm/params.py);
 # that check changes no output, so it is not a declared param.
 stages:
+  # One per local file or folder the run reads (params.yaml's `inputs`, computed when conf/ is
+  # composed; none for the synthetic dataset): DVC tracks the path itself, the stage writes
+  # the SHA-256 of the files the selection reads to data/inputs/<name>.json.
+  input:
+    foreach: ${inputs}
+    do:
+      cmd: python -m stages.input ${key}
+      deps:
+        - stages/input.py
+        - drivesfm/inputs.py
+        - drivesfm/datasets
+        - ${item}
+      params:
+        - inputs.${key}
+        - dataset
+      outs:
+        - data/inputs/${key}.json
+      metrics:
+        - timings/input@${key}.json:
+            cache: false
+
   download:
     cmd: python -m stages.download
     deps:
@@ -15,6 +36,8 @@ stages:
       - drivesfm/datasets
       - drivesfm/calibration.py
       - drivesfm/sequence.py
+      - drivesfm/inputs.py
+      - data/inputs
     params:
       - dataset
     outs:
@@ -30,6 +53,8 @@ stages:
     cmd: python -m stages.segment_model
     deps:
       - stages/segment_model.py
+      - drivesfm/inputs.py
+      - data/inputs
       - drivesfm/segmentation
       - drivesfm/cityscapes.py
       - drivesfm/datasets/download.py

@@ -277,6 +277,7 @@ executor:
   workers: null
   chunk_size: null
   library_threads: 1
+inputs: {}
 seed: 0
 temporal:
   k: 5

@@ -13,6 +13,11 @@ defaults:
   - executor: local  # where per-frame/per-pair work runs; changes no result
   - _self_
 
+# The local files the run reads (dataset frames, poses, calibration; a local segmentation
+# model), name -> path, computed when conf/ is composed after the whole config is checked
+# (drivesfm.inputs): DVC tracks them through the input@<name> stages. Do not edit.
+inputs: ${drivesfm.inputs:}
+
 # Seed of every randomised step after data generation (RANSAC, mapping).
 seed: 0
 

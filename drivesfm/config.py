@@ -216,14 +216,25 @@ def to_dict(conf: DictConfig | Mapping[str, Any]) -> dict:
 
 def compose_yaml(overrides: list[str] | None = None, config_dir: str | Path = "conf",
                  config_name: str = "config") -> str:
-    """The params.yaml text that ``dvc exp run`` writes from ``conf/`` (same compose, resolve, dump)."""
+    """The params.yaml text that ``dvc exp run`` writes from ``conf/`` (same compose, resolve, dump).
+
+    A :class:`ConfigError` of the resolver that checks the composed config
+    (:mod:`drivesfm.composition`) is raised as itself, not wrapped in OmegaConf's error.
+    """
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
+    from omegaconf.errors import InterpolationResolutionError
 
     config_dir = Path(config_dir).resolve()
     with initialize_config_dir(config_dir=str(config_dir), version_base=None):
         cfg = hydra_compose(config_name=config_name, overrides=list(overrides or []))
-    OmegaConf.resolve(cfg)
+    try:
+        OmegaConf.resolve(cfg)
+    except InterpolationResolutionError as err:
+        inner = err.__cause__ or err.__context__
+        if isinstance(inner, ConfigError):
+            raise inner from None
+        raise
     return OmegaConf.to_yaml(cfg)
 
 

@@ -42,6 +42,7 @@ GROUPS = {
     "report": "drivesfm.report",
     "view": "drivesfm.view",
     "executor": "drivesfm.executor",
+    "inputs": "drivesfm.inputs",   # computed by conf/'s resolver: the local files read
 }
 
 #: The root config's own keys (``conf/config.yaml``), checked before the groups.

@@ -33,7 +33,7 @@ import yaml
 from drivesfm.config import compose_yaml
 
 REPO = Path(__file__).resolve().parents[1]
-COPY = ["dvc.yaml", "conf", "stages", "drivesfm", "plots", ".dvcignore", "pytest.ini"]
+COPY = ["dvc.yaml", "conf", "stages", "drivesfm", "plots", ".dvcignore", "pytest.ini", "data/inputs/README.md"]
 TINY = {"num_frames": 14, "width": 352, "height": 94}
 
 pytestmark = pytest.mark.skipif(shutil.which("git") is None, reason="git is needed by DVC")
@@ -109,6 +109,7 @@ def make_workspace(ws: Path, synthetic_conf: dict) -> Path:
         if src.is_dir():
             shutil.copytree(src, ws / item, ignore=shutil.ignore_patterns("__pycache__"))
         else:
+            (ws / item).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy(src, ws / item)
     synthetic = ws / "conf" / "dataset" / "synthetic.yaml"
     conf = yaml.safe_load(synthetic.read_text())
@@ -122,6 +123,7 @@ def make_workspace(ws: Path, synthetic_conf: dict) -> Path:
     sh(["git", "init", "-q"], ws)
     sh([sys.executable, "-m", "dvc", "init", "-q"], ws)
     sh([sys.executable, "-m", "dvc", "config", "hydra.enabled", "True"], ws)
+    sh([sys.executable, "-m", "dvc", "config", "hydra.plugins_path", "conf/plugins"], ws)
     sh([sys.executable, "-m", "dvc", "config", "core.analytics", "false"], ws)
     sh(["git", "add", "-A"], ws)
     sh(["git", "commit", "-qm", "pipeline"], ws)
@@ -321,14 +323,17 @@ def test_plots_show_renders_every_variants_plots(workspace):
 
 
 def test_bad_params_fail_at_the_door_before_any_work(workspace):
-    lock = (workspace / "dvc.lock").read_text()
+    """`dvc exp run -S` with a bad value fails while DVC composes params.yaml (the inputs
+    resolver validates first): params.yaml, the lock and every file are as before."""
+    before = {p: p.read_bytes() for p in (workspace / "params.yaml", workspace / "dvc.lock")}
+    status = sh(["git", "status", "--porcelain", "--untracked-files=all"], workspace).stdout
     proc = dvc("exp", "run", "-S", "temporal.k=2.7", cwd=workspace, check=False)
     out = proc.stdout + proc.stderr
     assert proc.returncode != 0
-    assert "error: temporal.k: expected an integer >= 1, got 2.7 (float)" in out
-    assert "Traceback" not in out
-    restore(workspace)
-    assert (workspace / "dvc.lock").read_text() == lock
+    assert "temporal.k: expected an integer >= 1, got 2.7 (float)" in out
+    assert "Traceback" not in out and "Running stage" not in out
+    assert {p: p.read_bytes() for p in before} == before
+    assert sh(["git", "status", "--porcelain", "--untracked-files=all"], workspace).stdout == status
     assert "up to date" in dvc("status", cwd=workspace).stdout
     proc = sh([sys.executable, "-m", "drivesfm.params", "+refine.KA.bogus=1"], workspace, check=False)
     assert proc.returncode != 0 and "refine.KA: unknown key 'bogus'" in proc.stderr

@@ -76,14 +76,22 @@ def imported_modules(path: Path, package: str) -> set[str]:
     return {name for name in found if module_file(name) is not None}
 
 
+#: Run only when conf/ is composed into params.yaml (the ``${drivesfm.inputs:}`` resolver the
+#: package registers): what they decide is params.yaml itself, a declared param of each stage.
+COMPOSE_TIME = {"drivesfm/composition.py"}
+
+
 def library_closure(stage_file: Path) -> set[str]:
-    """Repository-relative paths of every drivesfm module the stage imports, transitively."""
+    """Repository-relative paths of every drivesfm module the stage imports, transitively
+    (not through :data:`COMPOSE_TIME`)."""
     seen: set[Path] = set()
     todo = [(stage_file, "stages")]
     while todo:
         path, package = todo.pop()
         for name in imported_modules(path, package):
             file = module_file(name)
+            if file.relative_to(ROOT).as_posix() in COMPOSE_TIME:
+                continue
             if file not in seen:
                 seen.add(file)
                 todo.append((file, name if file.name == "__init__.py" else name.rsplit(".", 1)[0]))

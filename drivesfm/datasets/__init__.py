@@ -7,6 +7,9 @@ ex=None) -> dict`` (the dict is stored as the sequence's ``summary.json``; keys 
 :class:`drivesfm.executor.Executor` or None, is where per-frame work may run). ``conf.name`` picks the module.
 Whatever the dataset, the materialised sequence is checked
 (:func:`drivesfm.sequence.check_sequence`) before ``download`` puts it in place.
+A dataset that reads local files also has ``sources(conf) -> {name: path}`` (the files
+and folders it reads, tracked as DVC deps: :mod:`drivesfm.inputs`) and may have
+``selected_files(conf, name)``: the files of a source folder the selection reads.
 """
 from __future__ import annotations
 
@@ -59,6 +62,21 @@ def describe(conf) -> str:
     c = {**module.default_conf, **to_dict(conf)} if isinstance(conf, DictConfig) else {
         **module.default_conf, **conf}
     return module.describe(c)
+
+
+def sources(conf: DictConfig) -> dict[str, str]:
+    """Name -> existing local file or folder that the dataset reads (``{}`` when it reads none)."""
+    conf = load_conf(conf)
+    module = dataset_module(conf.name)
+    found = module.sources(conf) if hasattr(module, "sources") else {}
+    return {name: str(path) for name, path in found.items() if path is not None and Path(path).exists()}
+
+
+def selected_files(conf: DictConfig, name: str) -> list[str] | None:
+    """The files (relative) of source folder ``name`` that the selection reads; None: all of them."""
+    conf = load_conf(conf)
+    module = dataset_module(conf.name)
+    return module.selected_files(conf, name) if hasattr(module, "selected_files") else None
 
 
 def materialize(conf: DictConfig, out_dir: Path, ex=None) -> dict:

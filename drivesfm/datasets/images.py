@@ -100,6 +100,28 @@ def read_timestamps(path: Path, files: list[Path]) -> np.ndarray:
     return times
 
 
+def sources(conf) -> dict[str, Path | None]:
+    """The frame folder, the optional list, timestamps and labels, and the common sources."""
+    optional_paths = {"list": conf.list, "timestamps": conf.timestamps, "labels": conf.labels}
+    return {"frames": None if conf.path is None else Path(conf.path),
+            **{name: Path(str(p)) for name, p in optional_paths.items() if p is not None},
+            **own_drive.common_sources(conf)}
+
+
+def selected_files(conf, name: str) -> list[str] | None:
+    """The frames (listed, or matching the patterns) and their label files."""
+    if name not in ("frames", "labels"):
+        return None
+    try:
+        files = frame_files(conf)
+    except InputError:
+        return []  # download names what is wrong
+    folder = Path(conf.path)
+    if name == "frames":
+        return [str(f.relative_to(folder)) if f.is_relative_to(folder) else f.name for f in files]
+    return [f.stem + ".png" for f in files]
+
+
 def materialize(conf, out_dir: Path, ex=None) -> dict:
     """``ex`` is unused: the frames are read and written (I/O), not computed."""
     if conf.path is None:

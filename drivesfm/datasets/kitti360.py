@@ -227,6 +227,25 @@ def list_frames(image_dir: Path) -> list[int]:
 
 # --------------------------------------------------------------------------- materialize
 
+def sources(conf) -> dict[str, Path | None]:
+    """What a local root's selection reads (see :mod:`drivesfm.inputs`); a download reads none
+    (its archives' checksums are params)."""
+    if conf.source != "local" or conf.root is None:
+        return {}
+    root = Path(conf.root)
+    found = {"calibration": root / CALIBRATION, "poses": root / pose_file(conf.drive),
+             "frames": root / image_folder(conf.drive, conf.camera)}
+    if _labels_mode(conf) != "false":
+        found["labels"] = root / label_folder(conf.drive, conf.camera)
+    return found
+
+
+def selected_files(conf, name: str) -> list[str] | None:
+    if name in ("frames", "labels"):
+        return [frame_name(f) for f in select_frames(conf)]
+    return None
+
+
 def materialize(conf, out_dir: Path, ex=None) -> dict:
     """``ex`` is unused: the frames are read and written (I/O), not computed."""
     frames = select_frames(conf)

@@ -79,6 +79,23 @@ def frame_range(conf) -> list[int]:
     return list(range(conf.first, conf.last + 1, conf.stride))
 
 
+def sources(conf) -> dict[str, Path | None]:
+    """The folders and files :func:`materialize` reads (see :mod:`drivesfm.inputs`)."""
+    if conf.root is None:
+        return {}
+    root, seq_dir = Path(conf.root), Path(conf.root) / "sequences" / conf.sequence
+    found = {"frames": seq_dir / f"image_{conf.camera}", "calibration": seq_dir / "calib.txt",
+             "poses": root / "poses" / f"{conf.sequence}.txt"}
+    if conf.segment_camera is not None and int(conf.segment_camera) != int(conf.camera):
+        found["segment_frames"] = seq_dir / f"image_{conf.segment_camera}"
+    return found
+
+
+def selected_files(conf, name: str) -> list[str] | None:
+    """The selected frames of the image folders."""
+    return [f"{f:06d}.png" for f in frame_range(conf)] if name in ("frames", "segment_frames") else None
+
+
 def materialize(conf, out_dir: Path, ex=None) -> dict:
     """``ex`` is unused: the frames are read and written (I/O), not computed."""
     if conf.root is None:

@@ -45,6 +45,13 @@ def check_common(conf, where: str) -> None:
         raise ConfigError(f"{where}.ground_truth.times: only for format kitti (TUM files carry their timestamps)")
 
 
+def common_sources(conf) -> dict[str, Path | None]:
+    """The calibration file and ground truth that ``video`` and ``images`` read, when set."""
+    paths = {"calibration": conf.camera.file, "ground_truth": conf.ground_truth.path,
+             "ground_truth_times": conf.ground_truth.times}
+    return {name: Path(str(p)) for name, p in paths.items() if p is not None}
+
+
 class FrameSink:
     """Writes frames as ``images/NNNNNN.png`` in order; every frame must have the first one's size."""
 

@@ -79,6 +79,11 @@ class Selector:
         return False
 
 
+def sources(conf) -> dict[str, Path | None]:
+    """The video file and what :func:`own_drive.common_sources` names (see :mod:`drivesfm.inputs`)."""
+    return {"video": None if conf.path is None else Path(conf.path), **own_drive.common_sources(conf)}
+
+
 def materialize(conf, out_dir: Path, ex=None) -> dict:
     """``ex`` is unused: decoding is sequential."""
     if conf.path is None:

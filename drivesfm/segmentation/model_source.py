@@ -67,6 +67,18 @@ class Resolved:
     origin: dict
 
 
+def local_input(segment_conf: Any, variants: Any) -> dict[str, str]:
+    """``{"segment_model": path}`` when the masks are needed from a local ONNX file, else ``{}``
+    (a tracked input of the run: :mod:`drivesfm.inputs`)."""
+    from . import load_conf, network_needed
+
+    seg = load_conf(segment_conf)
+    needed, _ = network_needed(seg, variants)
+    if needed and seg.backend == "onnx" and seg.onnx.get("path"):
+        return {"segment_model": str(seg.onnx.path)}
+    return {}
+
+
 def load_source(conf: Any) -> Any:
     """``segment.onnx.source`` checked: url and sha256 are required."""
     c = merge(default_conf, conf, where="segment.onnx.source", rules=rules)
