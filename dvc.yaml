@@ -134,6 +134,7 @@ stages:
       - segment.moving
       - matching
       - seed
+      - variants  # whether a variant uses the policy (none: nothing is classified)
     outs:
       - features/moving
     metrics:

@@ -5,8 +5,12 @@ as agreeing with the static scene in its temporal window (kept), moving (dropped
 unsure (dropped), see :mod:`drivesfm.segmentation.moving`. Writes ``features.h5`` (the
 static-class keypoints and the kept ones), ``states.h5`` (per image, one int8 state per
 keypoint of ``features/all``: 0 static class, 1 kept, 2 moving, 3 unsure) and
-``summary.json`` (counts per frame). Params: ``segment.moving``, ``matching``, ``seed``.
+``summary.json`` (counts per frame). When no variant has ``keypoints: moving`` nothing is
+classified: the folder holds only a ``summary.json`` that says so (no stage reads it then).
+Params: ``segment.moving``, ``matching``, ``seed``, ``variants`` (whether one uses the policy).
 """
+import logging
+
 from drivesfm import artifacts, features
 from drivesfm.config import to_dict
 from drivesfm.io import atomic_path, read_label_image
@@ -14,8 +18,16 @@ from drivesfm.segmentation import moving
 from drivesfm.sequence import Sequence
 from drivesfm.stage import run
 
+log = logging.getLogger("drivesfm")
+
 
 def main(params, args):
+    if not any(v.get("keypoints") == "moving" for v in to_dict(params.variants).values()):
+        log.info("moving_keypoints: no variant has keypoints: moving; nothing to classify")
+        with atomic_path(artifacts.keypoints_dir("moving"), is_dir=True) as tmp:
+            artifacts.write_summary(tmp, {"policy": "moving", "classified": False,
+                                          "reason": "no variant has keypoints: moving"})
+        return None
     sequence = Sequence.load(artifacts.SEQUENCE, with_poses=False)
     names = sequence.names
     with atomic_path(artifacts.keypoints_dir("moving"), is_dir=True) as tmp:

@@ -6,6 +6,8 @@ crossing the street. Keypoints are exact projections with unique descriptors.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -181,3 +183,20 @@ def test_bad_config_is_named():
                       ({"min_agreement": 1.5}, "min_agreement"), ({"windw": 2}, "windw")]:
         with pytest.raises(ConfigError, match=key):
             moving.load_conf(conf)
+
+
+def test_the_stage_classifies_nothing_when_no_variant_uses_the_policy(tmp_path, monkeypatch):
+    """Issue 24: moving_keypoints ran (and failed on bad input) with the moving variant dropped."""
+    import json
+
+    from stages import moving_keypoints
+    from drivesfm.config import compose_yaml
+    from drivesfm.params import validate_params
+    from omegaconf import OmegaConf
+
+    repo = Path(__file__).resolve().parents[1]
+    params = validate_params(OmegaConf.create(compose_yaml(["~variants.moving"], config_dir=repo / "conf")))
+    monkeypatch.chdir(tmp_path)  # no data/sequence here: reading anything would fail
+    assert moving_keypoints.main(params, []) is None
+    summary = json.loads((tmp_path / "features" / "moving" / "summary.json").read_text())
+    assert summary == {"policy": "moving", "classified": False, "reason": "no variant has keypoints: moving"}
