@@ -292,7 +292,7 @@ stages:
         - stages/evaluate.py
         - drivesfm/metrics.py
         - drivesfm/evaluation.py
-        - drivesfm/mapping.py
+        - drivesfm/poses.py
         - data/sequence/frames.txt
         - data/sequence/camera.json
         - data/sequence/poses.txt

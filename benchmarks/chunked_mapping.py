@@ -102,6 +102,7 @@ def run_one(inputs: Path, conf: dict, seed: int, out: Path) -> None:
     logging.basicConfig(level=logging.WARNING, format="    %(name)s: %(message)s")
     logging.getLogger("drivesfm.chunked_mapping").setLevel(logging.INFO)
     from drivesfm import evaluation, mapping
+    from drivesfm.poses import camera_poses
     from drivesfm.sequence import Camera
 
     with open(inputs, "rb") as f:
@@ -112,7 +113,7 @@ def run_one(inputs: Path, conf: dict, seed: int, out: Path) -> None:
     rec, stats = mapping.reconstruct(Path(data["images_dir"]), data["names"], Camera.from_dict(data["camera"]),
                                      feats, matches, conf, seed=seed)
     wall, cpu = time.perf_counter() - t, time.process_time() - cpu
-    poses = mapping.camera_poses(rec) if rec is not None else {}
+    poses = camera_poses(rec) if rec is not None else {}
     result = evaluation.evaluate_trajectory(data["names"], data["poses"], poses)
     chunks = [{k: c[k] for k in ("range", "num_registered", "unregistered_frames", "alignment")}
               for c in stats.get("chunks", [])]

@@ -33,7 +33,8 @@ sys.path.insert(0, str(REPO))
 
 from machine import print_machine  # noqa: E402
 
-from drivesfm import evaluation, mapping  # noqa: E402
+from drivesfm import evaluation  # noqa: E402
+from drivesfm.poses import camera_poses  # noqa: E402
 from drivesfm.sequence import Sequence  # noqa: E402
 
 
@@ -60,7 +61,7 @@ def global_options(seed: int, num_threads: int, fix_intrinsics: bool = False):
 
 def _evaluate(sequence: Sequence, models: dict) -> dict:
     best = max(models.values(), key=lambda r: r.num_reg_images(), default=None)
-    poses = mapping.camera_poses(best) if best is not None else {}
+    poses = camera_poses(best) if best is not None else {}
     result = evaluation.evaluate_trajectory(sequence.names, sequence.poses, poses)
     return {"ate_rmse_m": result["ate"]["rmse"], "rpe_trans_rmse_m": result["rpe_translation"]["rmse"],
             "num_registered": result["num_registered"], "num_frames": result["num_frames"],

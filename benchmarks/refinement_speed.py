@@ -80,7 +80,7 @@ class Timer:
 
 def ate(rec, seq: Sequence) -> dict:
     from drivesfm.evaluation import evaluate_trajectory
-    from drivesfm.mapping import camera_poses
+    from drivesfm.poses import camera_poses
 
     if rec is None:
         return {"num_registered": 0, "ate_rmse_m": float("nan")}

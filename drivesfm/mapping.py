@@ -234,14 +234,3 @@ def reconstruct(image_dir: Path, names: list[str], camera: Camera, features: dic
     stats["mean_track_length"] = best.compute_mean_track_length()
     return best, stats
 
-
-def camera_poses(rec) -> dict[str, np.ndarray]:
-    """Registered image name -> 4x4 camera-to-world of a reconstruction."""
-    poses = {}
-    for img in rec.images.values():
-        if not img.has_pose:
-            continue
-        T = np.eye(4)
-        T[:3, :4] = img.cam_from_world().inverse().matrix()
-        poses[img.name] = T
-    return poses

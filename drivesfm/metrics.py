@@ -16,7 +16,7 @@ import pandas as pd
 
 from . import artifacts, evaluation, timing, variants
 from .io import atomic_path, write_json
-from .mapping import camera_poses
+from .poses import camera_poses
 from .sequence import Sequence, read_poses, write_poses
 
 FRAME_COLUMNS = ["frame", "name", "error", "error_m"]

@@ -16,6 +16,7 @@ import pytest
 from drivesfm import chunked_mapping, evaluation, mapping
 from drivesfm.config import ConfigError
 from drivesfm.io import write_png
+from drivesfm.poses import camera_poses
 from street_scene import CAMERA, observations, street, window_matches
 
 NUM_FRAMES, K, POINTS_PER_M = 100, 5, 6.0
@@ -70,7 +71,7 @@ def chunked(long_street, request):
 
 
 def ate(names, poses, rec) -> float:
-    result = evaluation.evaluate_trajectory(names, poses, mapping.camera_poses(rec))
+    result = evaluation.evaluate_trajectory(names, poses, camera_poses(rec))
     assert result["num_evaluated"] == len(names)
     return result["ate"]["rmse"]
 
@@ -108,7 +109,7 @@ def test_chunked_mapping_is_deterministic(long_street):
     image_dir, names, poses, feats, matches = first(long_street, 70)
     runs = [mapping.reconstruct(image_dir, names, CAMERA, feats, matches, {"chunks": CHUNKS}) for _ in range(2)]
     assert runs[0][1]["num_chunks"] == 2 and runs[0][1] == runs[1][1]
-    a, b = mapping.camera_poses(runs[0][0]), mapping.camera_poses(runs[1][0])
+    a, b = camera_poses(runs[0][0]), camera_poses(runs[1][0])
     assert len(a) == 70 and a.keys() == b.keys()
     for name in a:
         np.testing.assert_array_equal(a[name], b[name])
@@ -138,6 +139,6 @@ def test_short_route_uses_the_single_mapper(long_street):
     rec, stats = mapping.reconstruct(image_dir, short, CAMERA, feats, sub, {"chunks": CHUNKS})
     ref, ref_stats = mapping.reconstruct(image_dir, short, CAMERA, feats, sub, {"chunks": {"length": 0}})
     assert "chunks" not in stats and stats == ref_stats
-    a, b = mapping.camera_poses(rec), mapping.camera_poses(ref)
+    a, b = camera_poses(rec), camera_poses(ref)
     for name in a:
         np.testing.assert_array_equal(a[name], b[name])

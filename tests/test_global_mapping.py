@@ -21,6 +21,7 @@ import yaml
 from drivesfm import evaluation, global_mapping, mapping
 from drivesfm.config import compose_yaml
 from drivesfm.io import write_png
+from drivesfm.poses import camera_poses
 from street_scene import CAMERA, observations, street, window_matches
 
 REPO = Path(__file__).resolve().parents[1]
@@ -67,7 +68,7 @@ def test_global_mapper_registers_the_street_in_one_model(short_street, mapped):
     assert stats["unregistered_frames"] == []
     pairs = sum(len(m["matches"]) > 0 for m in matches.values())
     assert stats["global"]["pairs"]["posed"] == pairs and stats["global"]["pairs"]["unposed"] == 0
-    result = evaluation.evaluate_trajectory(names, poses, mapping.camera_poses(rec))
+    result = evaluation.evaluate_trajectory(names, poses, camera_poses(rec))
     assert result["num_evaluated"] == NUM_FRAMES
     assert result["ate"]["rmse"] < 0.05, result["ate"]  # metres, on a 20 m route
     # one focal length (fx = fy here), refined from the known one; the principal point held
@@ -88,7 +89,7 @@ def test_the_known_camera_held_or_put_back(short_street, keys):
     cam = next(iter(rec.cameras.values()))
     np.testing.assert_allclose(cam.params, [CAMERA.fx, CAMERA.fy, CAMERA.cx, CAMERA.cy])
     assert stats["global"].get("restored_camera", False) == keys.get("restore_camera", False)
-    result = evaluation.evaluate_trajectory(names, poses, mapping.camera_poses(rec))
+    result = evaluation.evaluate_trajectory(names, poses, camera_poses(rec))
     assert result["ate"]["rmse"] < 0.05, result["ate"]
 
 
@@ -100,7 +101,7 @@ def test_shared_focal_keeps_one_focal_length_and_restore_puts_it_back(short_stre
     cam = next(iter(rec.cameras.values()))
     assert cam.model.name == "SIMPLE_PINHOLE" and len(stats["global"]["cameras"][0]) == 3
     np.testing.assert_allclose(cam.params, [CAMERA.fx, CAMERA.cx, CAMERA.cy])  # put back
-    result = evaluation.evaluate_trajectory(names, poses, mapping.camera_poses(rec))
+    result = evaluation.evaluate_trajectory(names, poses, camera_poses(rec))
     assert result["ate"]["rmse"] < 0.05, result["ate"]
 
 
@@ -125,7 +126,7 @@ def test_relative_poses_written_for_the_global_mapper_match_the_ground_truth(sho
 def test_global_mapper_is_deterministic(short_street, mapped):
     image_dir, names, poses, feats, matches = short_street
     again, _ = mapping.reconstruct(image_dir, names, CAMERA, feats, matches, GLOBAL)
-    a, b = mapping.camera_poses(mapped[0]), mapping.camera_poses(again)
+    a, b = camera_poses(mapped[0]), camera_poses(again)
     assert a.keys() == b.keys()
     for name in a:
         np.testing.assert_array_equal(a[name], b[name])

@@ -13,7 +13,7 @@ import pytest
 from drivesfm import refinement
 from drivesfm.config import ConfigError
 from drivesfm.evaluation import evaluate_trajectory
-from drivesfm.mapping import camera_poses
+from drivesfm.poses import camera_poses
 from drivesfm.refinement import height_prior
 from test_road import drifted, scene  # noqa: F401  (module-scoped fixtures)
 

@@ -11,6 +11,7 @@ from drivesfm.config import ConfigError
 from drivesfm.features import SiftExtractor
 from drivesfm.io import InputError, read_image
 from drivesfm.matching import PairMatcher
+from drivesfm.poses import camera_poses
 from drivesfm.sequence import Sequence
 
 
@@ -64,12 +65,12 @@ def test_temporal_variant_registers_all_frames_accurately(tmp_path):
     matches = {(a, b): matcher.match(a, feats[a], b, feats[b]) for a, b in pair_list}
     rec, stats = mapping.reconstruct(seq.images_dir, seq.names, seq.camera, feats, matches, seed=0)
     assert stats["num_registered"] == 51
-    result = evaluation.evaluate_trajectory(seq.names, seq.poses, mapping.camera_poses(rec))
+    result = evaluation.evaluate_trajectory(seq.names, seq.poses, camera_poses(rec))
     assert result["num_evaluated"] == 51
     assert result["ate"]["rmse"] <= 0.05
     # Same config, same numbers: a second mapping run gives the identical model.
     again, _ = mapping.reconstruct(seq.images_dir, seq.names, seq.camera, feats, matches, seed=0)
-    first, second = mapping.camera_poses(rec), mapping.camera_poses(again)
+    first, second = camera_poses(rec), camera_poses(again)
     assert first.keys() == second.keys()
     for name in first:
         np.testing.assert_array_equal(first[name], second[name])

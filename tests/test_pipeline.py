@@ -670,7 +670,8 @@ def test_synthetic_default_through_the_pipeline(tmp_path):
     import pycolmap
     from evo.core import geometry
 
-    from drivesfm import artifacts, mapping
+    from drivesfm import artifacts
+    from drivesfm.poses import camera_poses
     from drivesfm.sequence import Sequence
     from tests.test_road import LINE_Y, marking_cells, straightness
 
@@ -681,7 +682,7 @@ def test_synthetic_default_through_the_pipeline(tmp_path):
     assert m["ate_se3_road_scale_rmse_m"] <= 1.3 * m["ate_sim3_rmse_m"]
     # the orthophoto's cells in the world, through the model's Sim(3) to the ground truth
     seq = Sequence.load(ws / "data" / "sequence")
-    est = mapping.camera_poses(pycolmap.Reconstruction(str(ws / "models" / "refined" / "semantic" / "sparse")))
+    est = camera_poses(pycolmap.Reconstruction(str(ws / "models" / "refined" / "semantic" / "sparse")))
     names = [n for n in seq.names if n in est and n in seq.poses]
     r, t, c = geometry.umeyama_alignment(np.array([est[n][:3, 3] for n in names]).T,
                                          np.array([seq.poses[n][:3, 3] for n in names]).T, True)

@@ -338,7 +338,7 @@ def test_drift_correction_removes_an_injected_scale_drift(scene, drifted):
     Sim(3); re-scaled frame by frame with the camera height it is the metric path again, at the right
     scale without ground truth. 30 frames only: the smoothing is shortened (smoothness 10)."""
     from drivesfm.evaluation import drift_corrected_ate, evaluate_trajectory
-    from drivesfm.mapping import camera_poses
+    from drivesfm.poses import camera_poses
 
     names, gt = scene["names"], scene["poses"]
     res = road.analyse(drifted, scene["labels"], names, scene["height"],
@@ -370,7 +370,7 @@ def test_drift_correction_without_drift_changes_little(result):
 
 
 def test_too_few_road_points_keep_the_global_scale_and_count_the_frames(scene, drifted):
-    from drivesfm.mapping import camera_poses
+    from drivesfm.poses import camera_poses
 
     names = scene["names"]
     res = road.analyse(drifted, scene["labels"], names, scene["height"],

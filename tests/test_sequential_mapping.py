@@ -14,6 +14,7 @@ import pytest
 
 from drivesfm import evaluation, mapping
 from drivesfm.io import write_png
+from drivesfm.poses import camera_poses
 from street_scene import CAMERA, observations, street, window_matches
 
 NUM_FRAMES, K = 40, 5
@@ -47,7 +48,7 @@ def test_sequential_mapper_bridges_the_cut_in_one_model(cut_street):
     assert stats["num_models"] == 1 and stats["num_registered"] == len(names), stats
     assert stats["registration_methods"].get("relaxed", 0) + stats["registration_methods"].get(
         "structure_less", 0) >= 1, stats
-    result = evaluation.evaluate_trajectory(names, poses, mapping.camera_poses(rec))
+    result = evaluation.evaluate_trajectory(names, poses, camera_poses(rec))
     assert result["num_evaluated"] == len(names)
     assert result["ate"]["rmse"] < 0.1, result["ate"]  # metres, on a 40 m route
 
@@ -56,7 +57,7 @@ def test_sequential_mapper_is_deterministic(cut_street):
     image_dir, names, poses, feats, matches = cut_street
     first, _ = mapping.reconstruct(image_dir, names, CAMERA, feats, matches, {"strategy": "sequential"})
     second, _ = mapping.reconstruct(image_dir, names, CAMERA, feats, matches, {"strategy": "sequential"})
-    a, b = mapping.camera_poses(first), mapping.camera_poses(second)
+    a, b = camera_poses(first), camera_poses(second)
     assert a.keys() == b.keys()
     for name in a:
         np.testing.assert_array_equal(a[name], b[name])
@@ -112,7 +113,7 @@ def test_a_frame_without_keypoints_is_left_unregistered(cut_street, blank):
     feats[names[blank]] = {k: v[:0] for k, v in feats[names[blank]].items()}
     matches = {p: m for p, m in matches.items() if names[blank] not in p}
     rec, stats = mapping.reconstruct(image_dir, names, CAMERA, feats, matches, {"strategy": "sequential"})
-    registered = set(mapping.camera_poses(rec))
+    registered = set(camera_poses(rec))
     assert names[blank] not in registered and len(registered) >= len(names) - 2, stats
     assert blank in stats["unregistered_frames"]
 

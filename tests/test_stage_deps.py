@@ -40,9 +40,8 @@ INCIDENTAL = {
     "moving_keypoints": SEGMENTATION_PACKAGE,
     # pairs.py validates the revisit keys of a variant's pairs config
     "pair": {"drivesfm/matching.py", "drivesfm/revisits.py"},
-    # variants.py (labels) validates pair configs; mapping.py (pose conversion) imports the mappers
-    "evaluate": {"drivesfm/variants.py", "drivesfm/pairs.py", "drivesfm/revisits.py", "drivesfm/matching.py",
-                 "drivesfm/sequential_mapping.py", "drivesfm/chunked_mapping.py", "drivesfm/global_mapping.py"},
+    # variants.py (labels) validates pair configs
+    "evaluate": {"drivesfm/variants.py", "drivesfm/pairs.py", "drivesfm/revisits.py", "drivesfm/matching.py"},
     # the refinement package's __init__ imports the height prior (refine_bundle's), which reads road points
     "refine_keypoints": {"drivesfm/road.py", "drivesfm/scale_drift.py", "drivesfm/cityscapes.py"},
     # figures and provenance: the results it reports are its declared deps
