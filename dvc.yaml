@@ -147,7 +147,7 @@ stages:
       cmd: python -m stages.pair ${key}
       deps:
         - stages/pair.py
-        - drivesfm/pairs.py
+        - drivesfm/pairs
         - data/sequence/frames.txt
       params:
         - variants.${key}.pairs.method
@@ -165,8 +165,7 @@ stages:
       deps:
         - stages/match.py
         - drivesfm/matching.py
-        - drivesfm/pairs.py
-        - drivesfm/revisits.py
+        - drivesfm/pairs
         - data/sequence/frames.txt
         - data/sequence/camera.json
         - features/${item.keypoints}

@@ -1,4 +1,4 @@
-"""The revisit search (drivesfm.revisits) on one sequence: candidates, verified, accepted, and where they are.
+"""The revisit search (drivesfm.pairs.revisits) on one sequence: candidates, verified, accepted, and where they are.
 
 Usage (from the repository root):
 
@@ -31,7 +31,8 @@ sys.path.insert(0, str(REPO))
 
 from machine import print_machine  # noqa: E402
 
-from drivesfm import artifacts, datasets, revisits  # noqa: E402
+from drivesfm import artifacts, datasets  # noqa: E402
+from drivesfm.pairs import revisits  # noqa: E402
 from drivesfm.config import compose_yaml  # noqa: E402
 from drivesfm.features import SiftExtractor  # noqa: E402
 from drivesfm.io import ImageFile  # noqa: E402

@@ -24,7 +24,7 @@ Paths are relative to the repository root (where DVC runs the stages) and match
   ``format``, are still read.)
 - ``matches/<variant>/revisits.json`` (variants with ``pairs.revisits.enabled``): the
   revisit search's settings, counts, and every candidate, ``accepted`` or ``rejected``
-  with its reason (:func:`drivesfm.revisits.find_revisits`; :func:`write_revisits`);
+  with its reason (:func:`drivesfm.pairs.revisits.find_revisits`; :func:`write_revisits`);
 - ``models/*/<variant>/sparse/``: a COLMAP binary model, absent when mapping failed;
 - ``road/<variant>/``: ``frames.csv`` (one row per frame, :data:`ROAD_COLUMNS`: its
   camera height above the local road plane, or why it has none), and with a scale
@@ -299,7 +299,7 @@ def _read_matches_groups(f) -> dict[tuple[str, str], dict]:
 
 
 def write_revisits(path: str | Path, record: dict) -> None:
-    """The revisit search's record (:func:`drivesfm.revisits.find_revisits`). Not atomic: use
+    """The revisit search's record (:func:`drivesfm.pairs.revisits.find_revisits`). Not atomic: use
     inside an atomic dir."""
     write_json(path, record)
 

@@ -5,7 +5,7 @@ every listed pair, then (adaptive window, ``variants.<variant>.pairs.max_k``) ad
 pairs for frames whose window is weak (:func:`drivesfm.pairs.widen_window`). Writes
 ``matches/<variant>/matches.h5`` (every pair matched) and ``summary.json`` with the
 final pair count and the reach (window k) each frame got. A variant with
-``pairs.revisits.enabled`` also searches verified revisits (:mod:`drivesfm.revisits`:
+``pairs.revisits.enabled`` also searches verified revisits (:mod:`drivesfm.pairs.revisits`:
 retrieval, verification by the same matcher, temporal consistency): the accepted pairs
 join ``matches.h5``, every candidate (accepted, or rejected and why) is recorded in
 ``revisits.json`` and the counts in the summary's ``revisits``; other variants' outputs
@@ -17,7 +17,8 @@ import time
 
 import numpy as np
 
-from drivesfm import artifacts, executor, matching, pairs, revisits
+from drivesfm import artifacts, executor, matching, pairs
+from drivesfm.pairs import revisits
 from drivesfm.config import to_dict
 from drivesfm.io import atomic_path
 from drivesfm.sequence import Sequence

@@ -1,4 +1,4 @@
-"""Verified revisits (drivesfm.revisits): retrieval, verification, temporal consistency, the match stage.
+"""Verified revisits (drivesfm.pairs.revisits): retrieval, verification, temporal consistency, the match stage.
 
 The scene is rendered (tests/plane_scene.py) and goes through the real SIFT and the project's
 matcher: a camera passes four facades of 8 frames each, looking at them side-on --
@@ -27,7 +27,8 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from drivesfm import artifacts, pairs, revisits
+from drivesfm import artifacts, pairs
+from drivesfm.pairs import revisits
 from drivesfm.config import ConfigError, compose_yaml
 from drivesfm.features import SiftExtractor
 from drivesfm.matching import PairMatcher

@@ -38,10 +38,11 @@ INCIDENTAL = {
     "segment_model": {"drivesfm/features.py", "drivesfm/matching.py"},
     # `from drivesfm.segmentation import moving` runs the package's __init__
     "moving_keypoints": SEGMENTATION_PACKAGE,
-    # pairs.py validates the revisit keys of a variant's pairs config
-    "pair": {"drivesfm/matching.py", "drivesfm/revisits.py"},
+    # the revisits (pairs.revisits) compute their descriptors with it; pair only checks their keys
+    "pair": {"drivesfm/matching.py"},
     # variants.py (labels) validates pair configs
-    "evaluate": {"drivesfm/variants.py", "drivesfm/pairs.py", "drivesfm/revisits.py", "drivesfm/matching.py"},
+    "evaluate": {"drivesfm/variants.py", "drivesfm/pairs/__init__.py", "drivesfm/pairs/window.py",
+                 "drivesfm/pairs/revisits.py", "drivesfm/matching.py"},
     # the refinement package's __init__ imports the height prior (refine_bundle's), which reads road points
     "refine_keypoints": {"drivesfm/road.py", "drivesfm/scale_drift.py", "drivesfm/cityscapes.py"},
     # figures and provenance: the results it reports are its declared deps

@@ -1,7 +1,7 @@
 # The ablation (conf/variants/ablation.yaml) plus a fifth variant: +temporal+semantic with
 # verified revisits (pairs.revisits: far-apart frames that see the same place, found by
 # retrieval, geometrically verified and consistent with their temporal neighbours;
-# drivesfm/revisits.py, its keys there). Chosen with `-S variants=revisits` (or
+# drivesfm/pairs/revisits.py, its keys there). Chosen with `-S variants=revisits` (or
 # `python -m drivesfm.params variants=revisits`), so the default run keeps its four rows.
 defaults:
   - ablation

@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from . import revisits
-from .config import ConfigError, choice, integer, merge, number, optional
+from ..config import ConfigError, choice, integer, merge, number, optional
 
 default_conf = {
     "method": "exhaustive",  # exhaustive | window
@@ -26,7 +26,7 @@ default_conf = {
     # a frame is weak when its forward window's verified matches sum to less than this
     # fraction of the sequence's median
     "weak_fraction": 0.25,
-    # verified revisits beyond the window (drivesfm.revisits; enabled: false = none)
+    # verified revisits beyond the window (drivesfm.pairs.revisits; enabled: false = none)
     "revisits": revisits.default_conf,
 }
 rules = {

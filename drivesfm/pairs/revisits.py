@@ -54,7 +54,7 @@ from typing import Callable
 
 import numpy as np
 
-from .config import ConfigError, boolean, integer, merge
+from ..config import ConfigError, boolean, integer, merge
 
 default_conf = {
     "enabled": False,           # search verified revisits (the window's pairs are unchanged)
@@ -98,7 +98,7 @@ def load_conf(conf=None, where: str = "pairs.revisits"):
 # --------------------------------------------------------------------------- global descriptors
 
 def _unit(desc: np.ndarray) -> np.ndarray:
-    from .matching import unit_descriptors
+    from ..matching import unit_descriptors
 
     return unit_descriptors(np.asarray(desc).reshape(-1, 128))
 
