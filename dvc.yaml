@@ -235,8 +235,7 @@ stages:
       deps:
         - stages/refine_bundle.py
         - drivesfm/refinement
-        - drivesfm/road.py
-        - drivesfm/scale_drift.py
+        - drivesfm/road
         - drivesfm/cityscapes.py
         - data/sequence/frames.txt
         - data/sequence/camera.json
@@ -266,8 +265,7 @@ stages:
       cmd: python -m stages.road ${key}
       deps:
         - stages/road.py
-        - drivesfm/road.py
-        - drivesfm/scale_drift.py
+        - drivesfm/road
         - drivesfm/cityscapes.py
         - data/sequence/frames.txt
         - data/sequence/camera.json

@@ -14,7 +14,7 @@ A monocular reconstruction has an arbitrary scale. The ATE is taken after
 per-frame errors); all three are in ``ate_by_alignment``. :func:`drift_corrected_ate` is an
 additional number, never the headline: the ATE of the road stage's drift-corrected path
 (the camera path re-scaled frame by frame with the camera-height prior,
-:mod:`drivesfm.scale_drift`), already in metres. The scale errors are given
+:mod:`drivesfm.road.drift`), already in metres. The scale errors are given
 against the Sim(3) scale. RPE is Sim(3)-aligned. Only frames that are both registered
 and have a ground-truth pose enter the metrics; the counts are reported beside them,
 because an ATE over half the frames is not comparable with one over all.

@@ -84,7 +84,7 @@ DRIFT_COLUMNS = ["Method", "ATE Sim(3) (m)", "ATE SE(3) at its own scale (m)"]
 
 def drift_rows(metrics: list[dict]) -> pd.DataFrame:
     """The ATE of the path drift-corrected with the camera-height prior (not the SfM result:
-    :mod:`drivesfm.scale_drift`), after Sim(3) and at its own metric scale (its scale error: :func:`drift_table`)."""
+    :mod:`drivesfm.road.drift`), after Sim(3) and at its own metric scale (its scale error: :func:`drift_table`)."""
     import pandas as pd
 
     return pd.DataFrame([{"Method": m["label"], DRIFT_COLUMNS[1]: fmt(m.get("ate_drift_corrected_sim3_rmse_m"), 4),

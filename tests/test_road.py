@@ -432,14 +432,16 @@ def test_drift_config_errors(scene):
 
 
 def test_nearest_per_cell_keeps_the_nearest_sample_of_each_cell_first_on_ties():
+    from drivesfm.road.surface import _nearest_per_cell
+
     rng = np.random.default_rng(3)
     cell = rng.integers(0, 50, 2000)
     rng_m = rng.integers(0, 20, 2000).astype(np.float32) / 4  # many exact ties
     value = np.arange(2000)
-    got = road._nearest_per_cell(cell, rng_m, value)
+    got = _nearest_per_cell(cell, rng_m, value)
     order = np.lexsort((rng_m, cell))  # the reference rule
     first = np.r_[True, cell[order][1:] != cell[order][:-1]]
     for a, b in zip(got, (cell[order][first], rng_m[order][first], value[order][first])):
         np.testing.assert_array_equal(a, b)
-    neg = road._nearest_per_cell(cell - 10, rng_m, value)  # negative cells: the general path
+    neg = _nearest_per_cell(cell - 10, rng_m, value)  # negative cells: the general path
     np.testing.assert_array_equal(neg[2], got[2])

@@ -1,10 +1,10 @@
-"""Scale-drift correction from the camera height (drivesfm.scale_drift): smoothing, re-integration, levels."""
+"""Scale-drift correction from the camera height (drivesfm.road.drift): smoothing, re-integration, levels."""
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from drivesfm import scale_drift
+from drivesfm.road import drift as scale_drift
 from drivesfm.config import merge
 
 

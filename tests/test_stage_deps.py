@@ -44,7 +44,8 @@ INCIDENTAL = {
     "evaluate": {"drivesfm/variants.py", "drivesfm/pairs/__init__.py", "drivesfm/pairs/window.py",
                  "drivesfm/pairs/revisits.py", "drivesfm/matching.py"},
     # the refinement package's __init__ imports the height prior (refine_bundle's), which reads road points
-    "refine_keypoints": {"drivesfm/road.py", "drivesfm/scale_drift.py", "drivesfm/cityscapes.py"},
+    "refine_keypoints": {path.relative_to(ROOT).as_posix() for path in (ROOT / "drivesfm" / "road").glob("*.py")}
+    | {"drivesfm/cityscapes.py"},
     # figures and provenance: the results it reports are its declared deps
     "report": SEGMENTATION_PACKAGE | {
         "drivesfm/cityscapes.py", "drivesfm/datasets/__init__.py", "drivesfm/evaluation.py",

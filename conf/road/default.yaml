@@ -21,7 +21,7 @@ surface:
   min_range_m: 2.0     # ground distance from the camera's foot point
   max_range_m: 20.0
   stride: 1            # every stride-th road pixel
-drift:                 # scale-drift correction from the camera height frame by frame (drivesfm.scale_drift)
+drift:                 # scale-drift correction from the camera height frame by frame (drivesfm.road.drift)
   enabled: true        # writes road/<variant>/trajectory.txt and the drift-corrected ATE (not the headline)
   window: 5            # frames each side whose observed road points fit a frame's local plane
   min_points: 30       # fewer observed road points: that frame has no local height

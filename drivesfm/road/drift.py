@@ -10,7 +10,7 @@ scale for the whole model; here the same prior is applied locally:
    is the frames' own. (Points assigned to their nearest camera, as the road stage's
    planes are, were seen from frames about 10 to 15 frames earlier, so a height from
    them lags the drift by that much.) The plane fit is the road stage's
-   (:func:`drivesfm.road.fit_local_plane`: RANSAC then least squares, its thresholds,
+   (:func:`drivesfm.road.planes.fit_local_plane`: RANSAC then least squares, its thresholds,
    tilt limit and seed); fewer than ``min_points`` observed road points: no local height.
 2. **Level.** These planes lie mostly ahead of the camera, so their heights are
    extrapolated back under it and carry a small common bias; their level is set to
@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import boolean, integer, number
+from ..config import boolean, integer, number
 
 default_conf = {
     "enabled": True,
@@ -117,7 +117,7 @@ def observed_road_points(rec, names: list[str], point_ids: np.ndarray, is_road: 
 def local_heights(frames, observed: list[np.ndarray], xyz: np.ndarray, road_conf, conf,
                   fit_plane) -> tuple[np.ndarray, np.ndarray]:
     """(height (F,) model units or NaN, observed road points (F,)) of each registered frame above the
-    plane through the road points its window observes (``fit_plane``: :func:`drivesfm.road.fit_local_plane`)."""
+    plane through the road points its window observes (``fit_plane``: :func:`.planes.fit_local_plane`)."""
     w, F = int(conf.window), len(frames.names)
     heights, counts = np.full(F, np.nan), np.zeros(F, np.int64)
     for k in range(F):
