@@ -45,7 +45,8 @@ rules = {
 }
 
 
-def _pycolmap_camera(camera: Camera):
+def pycolmap_camera(camera: Camera):
+    """The known PINHOLE camera as pycolmap's, for its calibrated two-view estimators."""
     import pycolmap
 
     return pycolmap.Camera(model="PINHOLE", width=camera.width, height=camera.height,
@@ -139,7 +140,7 @@ class PairMatcher:
         topts.ransac.min_inlier_ratio = float(v.min_inlier_ratio)
         topts.ransac.random_seed = int(seed)
         self._two_view_opts = topts
-        self._camera = _pycolmap_camera(camera)
+        self._camera = pycolmap_camera(camera)
 
     def match(self, name0: str, feats0: dict, name1: str, feats1: dict,
               prepared: dict | None = None) -> dict:

@@ -186,12 +186,12 @@ class MotionClassifier:
     def __init__(self, conf, camera: Camera, matching_conf=None, seed: int = 0):
         import pycolmap
 
-        from ..matching import _pycolmap_camera
+        from ..matching import pycolmap_camera
 
         self.conf = load_conf(conf)
         self.match_conf = merge(matching_default_conf, matching_conf, where="matching")
         self.camera = camera
-        self._pcam = _pycolmap_camera(camera)
+        self._pcam = pycolmap_camera(camera)
         v = self.match_conf.verification
         ransac = pycolmap.RANSACOptions()
         ransac.max_error = float(v.max_error)
