@@ -303,6 +303,7 @@ def write_recording(path, inputs: Inputs, conf) -> dict:
 
 
 def _log(stream, inputs: Inputs, conf) -> dict:
+    """The recording of ``inputs`` into ``stream`` (the scene, then the frames); returns what it holds."""
     import rerun as rr
 
     notes = [f"# {inputs.label} (`{inputs.variant}`)", "",
@@ -314,11 +315,21 @@ def _log(stream, inputs: Inputs, conf) -> dict:
                       "(`-S view.enabled=true` records them)."]
         stream.log(ENTITIES["notes"], rr.TextDocument("\n".join(notes), media_type="text/markdown"), static=True)
         return {**counts, "enabled": False}
-    cam = inputs.camera
-    width, height = scaled_size(cam.width, cam.height, conf.image_scale)
-    sx, sy = width / cam.width, height / cam.height
+    width, height = scaled_size(inputs.camera.width, inputs.camera.height, conf.image_scale)
+    view_poses, drift_view, radius, frame_name = _log_scene(stream, inputs, (width, height), notes, counts)
+    _log_frames(stream, inputs, conf, (width, height), view_poses, drift_view, radius, counts)
+    return {**counts, "enabled": True, "frame": frame_name, "image_size": [width, height]}
 
-    # ------------------------------------------------------------------ 3D: the model in the view frame
+
+def _log_scene(stream, inputs: Inputs, size: tuple[int, int], notes: list[str], counts: dict) -> tuple:
+    """The static 3D scene in the view frame (the model aligned to the evaluation's frame), the camera, the
+    annotation contexts, the paths, points and road surface, and the notes; returns (view poses, drift-
+    corrected view poses, the line radius, the name of the view frame)."""
+    import rerun as rr
+
+    cam = inputs.camera
+    width, height = size
+    sx, sy = width / cam.width, height / cam.height
     poses = model_cameras(inputs.rec) if inputs.rec is not None else {}
     sim, frame_name = Similarity(), "the model's own frame (model units)"
     common = [n for n in poses if n in inputs.target]
@@ -387,8 +398,17 @@ def _log(stream, inputs: Inputs, conf) -> dict:
         notes.append("Timelines: `frame` (index) and `time` (seconds, data/sequence/times.txt).")
     notes += inputs.notes
     stream.log(ENTITIES["notes"], rr.TextDocument("\n".join(notes), media_type="text/markdown"), static=True)
+    return view_poses, drift_view, radius, frame_name
 
-    # ------------------------------------------------------------------ per frame
+
+def _log_frames(stream, inputs: Inputs, conf, size: tuple[int, int], view_poses: dict, drift_view: dict,
+                radius: float, counts: dict) -> None:
+    """Per frame, on the ``frame`` (and ``time``) timeline: the image, segmentation, mask and keypoints,
+    the camera and the paths so far, the frame's ATE."""
+    import rerun as rr
+
+    width, height = size
+    sx, sy = width / inputs.camera.width, height / inputs.camera.height
     path_so_far, drift_so_far = [], []
     for index, name in enumerate(inputs.names):
         stream.set_time("frame", sequence=index)
@@ -430,7 +450,6 @@ def _log(stream, inputs: Inputs, conf) -> dict:
         if name in inputs.ate and math.isfinite(inputs.ate[name]):
             stream.log(ENTITIES["ate"], rr.Scalars(float(inputs.ate[name])))
             counts["ate_values"] += 1
-    return {**counts, "enabled": True, "frame": frame_name, "image_size": [width, height]}
 
 
 def _unscaled(T: np.ndarray, scale: float) -> np.ndarray:
