@@ -289,24 +289,34 @@ def _shadow_polygon(x, y, yaw, L, W, H, shift):
 
 
 # ------------------------------------------------------------------------------------------
-def build_world(conf, route: Route, cam_s: np.ndarray, cam_track: np.ndarray,
-                rng: np.random.Generator) -> World:
-    """Static scene plus moving agents for a camera track (arc lengths and x, y, heading per frame)."""
-    streets = make_streets(route)
-    styles = make_styles(rng, int(conf.facade_styles))
-    b = PrimBuilder()
-    stats = dict(buildings=0, trees=0, poles=0, signs=0, parked_vehicles=0)
-    footprints: list[tuple] = []  # building AABBs (x0, y0, x1, y1)
-    shadow_polys: list[tuple[np.ndarray, int]] = []
+def shadow_shift() -> np.ndarray:
+    """Where the sun puts the shadow of a point 1 m above the ground, relative to its foot (x, y)."""
     sun = M.sun_direction()
-    shift = -sun[:2] / sun[2]
-    W, SW = ROAD_HALF, SIDEWALK
+    return -sun[:2] / sun[2]
 
-    def clear_of_route(pts, clearance):
-        return bool((route.distance_to(pts[:, 0], pts[:, 1]) > clearance).all())
 
-    def in_street_bands(x0, y0, x1, y1, margin=0.0):
-        for st in streets:
+@dataclass
+class Layout:
+    """What the placers of the static scene share, in the order they run: the streets and the
+    route to keep clear, the primitives so far, the building footprints, the shadow casters, the
+    trees, the counts; every draw comes from ``rng``, so the order of the placers is the scene."""
+
+    route: Route
+    streets: list[Street]
+    rng: np.random.Generator
+    b: PrimBuilder = field(default_factory=PrimBuilder)
+    stats: dict = field(default_factory=lambda: dict(buildings=0, trees=0, poles=0, signs=0, parked_vehicles=0))
+    footprints: list[tuple] = field(default_factory=list)  # building AABBs (x0, y0, x1, y1)
+    shadow_polys: list[tuple[np.ndarray, int]] = field(default_factory=list)
+    tree_pos: list[tuple] = field(default_factory=list)    # (street, arc length) of each tree
+    shift: np.ndarray = field(default_factory=shadow_shift)  # a shadow's ground offset per metre of height
+
+    def clear_of_route(self, pts, clearance) -> bool:
+        return bool((self.route.distance_to(pts[:, 0], pts[:, 1]) > clearance).all())
+
+    def in_street_bands(self, x0, y0, x1, y1, margin=0.0) -> bool:
+        W, SW = ROAD_HALF, SIDEWALK
+        for st in self.streets:
             if st.kind == "y":
                 lo, hi = y0, y1
             else:
@@ -315,14 +325,43 @@ def build_world(conf, route: Route, cam_s: np.ndarray, cam_track: np.ndarray,
                 return True
         return False
 
-    def overlaps(x0, y0, x1, y1):
-        for (a0, b0, a1, b1) in footprints:
+    def overlaps(self, x0, y0, x1, y1) -> bool:
+        for (a0, b0, a1, b1) in self.footprints:
             if x0 < a1 and x1 > a0 and y0 < b1 and y1 > b0:
                 return True
         return False
 
-    # --- buildings ---------------------------------------------------------------------
-    for st in streets:
+
+def near_crossing(st: Street, a: float, dist: float) -> bool:
+    return any(abs(a - ac) < dist for ac in st.crossings)
+
+
+def build_world(conf, route: Route, cam_s: np.ndarray, cam_track: np.ndarray,
+                rng: np.random.Generator) -> World:
+    """Static scene plus moving agents for a camera track (arc lengths and x, y, heading per frame)."""
+    streets = make_streets(route)
+    styles = make_styles(rng, int(conf.facade_styles))
+    lay = Layout(route, streets, rng)
+    place_buildings(lay, conf, styles)
+    place_trees(lay, conf)
+    place_poles_and_signs(lay)
+    place_parked_vehicles(lay, conf)
+    ground = make_ground(lay)
+    stats = lay.stats
+    world = World(lay.b.build(), styles, ground, streets, stats=stats)
+    world.movers = make_movers(conf, route, cam_s, cam_track, streets, rng)
+    stats["moving_vehicles"] = sum(m.kind == "vehicle" for m in world.movers)
+    stats["pedestrians"] = sum(m.kind == "person" for m in world.movers)
+    stats["cyclists"] = sum(m.kind == "cyclist" for m in world.movers)
+    stats["lead_vehicle"] = any(m.kind == "lead" for m in world.movers)
+    return world
+
+
+def place_buildings(lay: Layout, conf, styles: np.ndarray) -> None:
+    """Facades along both sides of every street, whole bays wide, clear of the street bands and of
+    each other; a gable roof on some, a hedge before those set back."""
+    rng, b, W, SW = lay.rng, lay.b, ROAD_HALF, SIDEWALK
+    for st in lay.streets:
         for side in (-1, 1):
             a = st.span[0] + rng.uniform(0, 5)
             while a < st.span[1]:
@@ -340,9 +379,9 @@ def build_world(conf, route: Route, cam_s: np.ndarray, cam_track: np.ndarray,
                     x0, y0 = st.to_world(a, side * c0)
                     x1, y1 = st.to_world(a + width, side * c1)
                     bx0, bx1, by0, by1 = min(x0, x1), max(x0, x1), min(y0, y1), max(y0, y1)
-                    if in_street_bands(bx0, by0, bx1, by1, margin=-0.01) or overlaps(bx0, by0, bx1, by1):
+                    if lay.in_street_bands(bx0, by0, bx1, by1, margin=-0.01) or lay.overlaps(bx0, by0, bx1, by1):
                         continue
-                    footprints.append((bx0, by0, bx1, by1))
+                    lay.footprints.append((bx0, by0, bx1, by1))
                     cxw, cyw = (bx0 + bx1) / 2, (by0 + by1) / 2
                     # local x along the street, local y across it
                     b.add(BOX, (cxw, cyw, height / 2), rot_z(st.yaw), (width / 2, depth / 2, height / 2),
@@ -356,8 +395,8 @@ def build_world(conf, route: Route, cam_s: np.ndarray, cam_track: np.ndarray,
                                styles[style, M.S["wall"]]))
                         top = height + rh / 2
                     fp = np.array([[bx0, by0], [bx1, by0], [bx1, by1], [bx0, by1]])
-                    shadow_polys.append((_convex_hull_ccw(np.concatenate([fp, fp + top * shift])), 0))
-                    stats["buildings"] += 1
+                    lay.shadow_polys.append((_convex_hull_ccw(np.concatenate([fp, fp + top * lay.shift])), 0))
+                    lay.stats["buildings"] += 1
                     if setback > 0:  # front yard with a hedge along the sidewalk
                         hx, hy = st.to_world(a + width / 2, side * (W + SW + 0.45))
                         hh = float(rng.uniform(0.8, 1.3))
@@ -369,13 +408,13 @@ def build_world(conf, route: Route, cam_s: np.ndarray, cam_track: np.ndarray,
                 if not placed:
                     a += 1.0
 
-    def near_crossing(st, a, dist):
-        return any(abs(a - ac) < dist for ac in st.crossings)
 
-    # --- trees -------------------------------------------------------------------------
+def place_trees(lay: Layout, conf) -> None:
+    """Rows of one species along some sidewalks (``tree_rows``), clear of the crossings and the route;
+    a trunk, a crown of lumps, and its shadow."""
+    rng, b, W = lay.rng, lay.b, ROAD_HALF
     species = [(2.7, 2.2, 2.4), (3.3, 1.7, 3.0), (2.5, 2.8, 2.1)]
-    tree_pos = []
-    for st in streets:
+    for st in lay.streets:
         for side in (-1, 1):
             if rng.random() > conf.tree_rows:
                 continue
@@ -388,7 +427,7 @@ def build_world(conf, route: Route, cam_s: np.ndarray, cam_track: np.ndarray,
                 if near_crossing(st, aa, W + FILLET + 2.0):
                     continue
                 x, y = st.to_world(aa, side * (W + 1.0))
-                if not clear_of_route(np.array([[x, y]]), 2.5):
+                if not lay.clear_of_route(np.array([[x, y]]), 2.5):
                     continue
                 s = float(rng.uniform(0.85, 1.15))
                 th, rx, rz = sp[0] * s, sp[1] * s, sp[2] * s
@@ -406,15 +445,19 @@ def build_world(conf, route: Route, cam_s: np.ndarray, cam_track: np.ndarray,
                     r3 = rng.uniform(0.45, 0.65)
                     b.add(ELLIPSOID, (x + off[0], y + off[1], cz + off[2]), rot_z(az),
                           (rx * r3, rx * r3 * 0.9, rz * r3 * 0.9), L_VEG, M.FOLIAGE, (0.2, fseed))
-                c = np.array([x, y]) + cz * shift
+                c = np.array([x, y]) + cz * lay.shift
                 circ = np.stack([c[0] + rx * np.cos(np.linspace(0, 2 * np.pi, 16, endpoint=False)),
                                  c[1] + rx * 1.3 * np.sin(np.linspace(0, 2 * np.pi, 16, endpoint=False))], 1)
-                shadow_polys.append((circ, 110))
-                tree_pos.append((st, aa))
-                stats["trees"] += 1
+                lay.shadow_polys.append((circ, 110))
+                lay.tree_pos.append((st, aa))
+                lay.stats["trees"] += 1
 
-    # --- street lights and signs ----------------------------------------------------------
-    for st in streets:
+
+def place_poles_and_signs(lay: Layout) -> None:
+    """Street lights every 26-34 m on alternating sides (moved off a tree), and a sign before each
+    crossing in both directions."""
+    rng, b, W = lay.rng, lay.b, ROAD_HALF
+    for st in lay.streets:
         a = st.span[0] + rng.uniform(0, 30)
         side = 1
         while a < st.span[1]:
@@ -423,7 +466,7 @@ def build_world(conf, route: Route, cam_s: np.ndarray, cam_track: np.ndarray,
             a += float(rng.uniform(26.0, 34.0))
             if near_crossing(st, aa, W + FILLET + 1.0):
                 continue
-            if any(t[0] is st and abs(t[1] - aa) < 2.0 for t in tree_pos):
+            if any(t[0] is st and abs(t[1] - aa) < 2.0 for t in lay.tree_pos):
                 aa += 3.0
             c = side * (W + 0.45)
             x, y = st.to_world(aa, c)
@@ -434,7 +477,7 @@ def build_world(conf, route: Route, cam_s: np.ndarray, cam_track: np.ndarray,
                   (0.45, 0.02, 8))
             lx, ly = st.to_world(aa, c - side * 1.5)
             b.add(BOX, (lx, ly, hgt - 0.2), rot_z(st.yaw), (0.15, 0.3, 0.08), L_POLE, M.PLAIN, (0.6, 0.02, 9))
-            stats["poles"] += 1
+            lay.stats["poles"] += 1
         for ac in st.crossings:
             for sgn in (-1, 1):  # approach from a < ac (sgn -1) drives at c < 0, and vice versa
                 aa = ac + sgn * (W + 3.2)
@@ -443,10 +486,14 @@ def build_world(conf, route: Route, cam_s: np.ndarray, cam_track: np.ndarray,
                 b.add(CYLINDER, (x, y, 1.25), I3, (0.04, 0.04, 1.25), L_POLE, M.PLAIN, (0.5, 0.02, 10))
                 b.add(BOX, (x, y, 2.2), rot_z(st.yaw + np.pi / 2), (0.33, 0.02, 0.33), L_SIGN, M.SIGN,
                       (0.85, 0.3, int(rng.integers(1, 2**30))))
-                stats["signs"] += 1
+                lay.stats["signs"] += 1
 
-    # --- parked vehicles -----------------------------------------------------------------
-    for st in streets:
+
+def place_parked_vehicles(lay: Layout, conf) -> None:
+    """Cars and vans along the curbs of some sides (``parking_sides``, ``parking_occupancy``), clear of
+    the crossings and of the route."""
+    rng = lay.rng
+    for st in lay.streets:
         for side in (-1, 1):
             if rng.random() > conf.parking_sides:
                 continue
@@ -459,41 +506,38 @@ def build_world(conf, route: Route, cam_s: np.ndarray, cam_track: np.ndarray,
                     continue
                 ac = a + v["L"] / 2
                 a += v["L"] + gap
-                if near_crossing(st, ac, W + FILLET + 1.0 + v["L"] / 2):  # >= 5 m from the cross curb
+                if near_crossing(st, ac, ROAD_HALF + FILLET + 1.0 + v["L"] / 2):  # >= 5 m from the cross curb
                     continue
                 # near the curb: the inner side stays >= 2.75 m from the centre line (clear of a bus)
                 c = side * (ROAD_HALF - 0.1 - v["W"] / 2 - rng.uniform(0.0, 0.15))
                 x, y = st.to_world(ac, c)
                 yaw = st.yaw + (0.0 if side < 0 else np.pi) + rng.normal(0, 0.02)
                 fp = _footprint(float(x), float(y), yaw, v["L"], v["W"])
-                if not clear_of_route(np.concatenate([fp, (fp + np.roll(fp, 1, 0)) / 2]), 1.3):
+                if not lay.clear_of_route(np.concatenate([fp, (fp + np.roll(fp, 1, 0)) / 2]), 1.3):
                     continue
-                vehicle_prims(b, v, float(x), float(y), yaw)
-                shadow_polys.append((_convex_hull_ccw(np.concatenate([fp, fp + 0.85 * v["H"] * shift])), 0))
-                stats["parked_vehicles"] += 1
+                vehicle_prims(lay.b, v, float(x), float(y), yaw)
+                lay.shadow_polys.append((_convex_hull_ccw(np.concatenate([fp, fp + 0.85 * v["H"] * lay.shift])), 0))
+                lay.stats["parked_vehicles"] += 1
 
-    ground = M.GroundModel(streets=[(s.kind, s.coord) for s in streets],
+
+def make_ground(lay: Layout) -> M.GroundModel:
+    """The ground (streets, intersections, lanes), manhole covers in the driving lanes, and the
+    shadows of everything placed so far."""
+    rng, route, W = lay.rng, lay.route, ROAD_HALF
+    ground = M.GroundModel(streets=[(s.kind, s.coord) for s in lay.streets],
                            intersections=[(route.street_b_x, 0.0), (route.street_c_x, 0.0)],
-                           road_half=W, sidewalk=SW, fillet=FILLET, lane=LANE,
+                           road_half=W, sidewalk=SIDEWALK, fillet=FILLET, lane=LANE,
                            seed=int(rng.integers(1, 2**30)))
-    # manhole covers in the driving lanes
     holes = []
-    for st in streets:
+    for st in lay.streets:
         for a in np.arange(st.span[0], st.span[1], 22.0):
             aa = a + rng.uniform(0, 10)
             if near_crossing(st, aa, W + 0.5):
                 continue
             holes.append(st.to_world(aa, rng.choice([-1, 1]) * rng.uniform(0.8, 2.6)))
     ground.manholes = np.array(holes, float).reshape(-1, 2)
-    _shadow_map(ground, shadow_polys)
-
-    world = World(b.build(), styles, ground, streets, stats=stats)
-    world.movers = make_movers(conf, route, cam_s, cam_track, streets, rng)
-    stats["moving_vehicles"] = sum(m.kind == "vehicle" for m in world.movers)
-    stats["pedestrians"] = sum(m.kind == "person" for m in world.movers)
-    stats["cyclists"] = sum(m.kind == "cyclist" for m in world.movers)
-    stats["lead_vehicle"] = any(m.kind == "lead" for m in world.movers)
-    return world
+    _shadow_map(ground, lay.shadow_polys)
+    return ground
 
 
 def _shadow_map(ground: M.GroundModel, polys, res=0.1) -> None:
