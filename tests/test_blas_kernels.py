@@ -5,8 +5,9 @@ of unit descriptors round differently per kernel and used to flip nearest-neighb
 decisions, so ``matches/`` differed between machines. The matcher now multiplies the integer
 descriptor values (exact in float32, :class:`drivesfm.matching.Descriptors`). Here the tiny
 synthetic sequence runs from ``download`` to ``match`` under two forced kernels (both run on
-any AVX2 CPU) and every output is compared byte for byte. The stages after ``match`` are not
-covered: see docs/architecture.md, Determinism.
+any AVX2 CPU) and every output is compared byte for byte, through ``refine_keypoints`` (its
+interpolation and block solves avoid BLAS and LAPACK) and ``map``. ``refine_bundle`` onwards
+are not covered: their dense normal equations are BLAS's (docs/architecture.md, Determinism).
 """
 from __future__ import annotations
 
@@ -23,9 +24,12 @@ from drivesfm.config import compose_yaml
 
 REPO = Path(__file__).resolve().parents[1]
 STAGES = [["download"], ["segment_model"], ["segment"], ["extract"], ["mask_keypoints"],
-          ["pair", "baseline"], ["match", "baseline"], ["pair", "semantic"], ["match", "semantic"]]
+          ["pair", "baseline"], ["match", "baseline"], ["pair", "semantic"], ["match", "semantic"],
+          ["refine_keypoints", "baseline"], ["refine_keypoints", "semantic"],
+          ["map", "baseline"], ["map", "semantic"]]
 OUTPUTS = ["data/sequence", "data/masks", "features/all", "features/static", "pairs/baseline",
-           "matches/baseline", "pairs/semantic", "matches/semantic"]
+           "matches/baseline", "pairs/semantic", "matches/semantic", "features/refined/baseline",
+           "features/refined/semantic", "models/mapped/baseline", "models/mapped/semantic"]
 
 
 def digest(folder: Path) -> str:
@@ -35,7 +39,7 @@ def digest(folder: Path) -> str:
     return h.hexdigest()
 
 
-def run_under(kernel: str, ws: Path) -> dict[str, str]:
+def run_under(kernel: str, ws: Path, threads: int | None = None) -> dict[str, str]:
     ws.mkdir()
     for item in ("conf", "stages", "drivesfm"):
         shutil.copytree(REPO / item, ws / item, ignore=shutil.ignore_patterns("__pycache__"))
@@ -43,6 +47,8 @@ def run_under(kernel: str, ws: Path) -> dict[str, str]:
         ["dataset.num_frames=8", "+dataset.width=352", "+dataset.height=94", "executor.workers=1",
          "~variants.temporal", "~variants.moving"], config_dir=ws / "conf"))
     env = {**os.environ, "PYTHONPATH": str(ws), "DRIVESFM_PROGRESS": "0", "OPENBLAS_CORETYPE": kernel}
+    if threads is not None:
+        env.update(OPENBLAS_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads))
     for stage in STAGES:
         proc = subprocess.run([sys.executable, "-m", f"stages.{stage[0]}", *stage[1:]], cwd=ws, env=env,
                               capture_output=True, text=True, timeout=600)
@@ -51,7 +57,7 @@ def run_under(kernel: str, ws: Path) -> dict[str, str]:
 
 
 @pytest.mark.skipif(os.uname().machine != "x86_64", reason="OpenBLAS kernel names are x86-64's")
-def test_stages_up_to_matching_give_the_same_bytes_under_two_blas_kernels(tmp_path):
+def test_stages_up_to_mapping_give_the_same_bytes_under_two_blas_kernels_and_thread_counts(tmp_path):
     first = run_under("Haswell", tmp_path / "haswell")
-    second = run_under("Sandybridge", tmp_path / "sandybridge")
+    second = run_under("Sandybridge", tmp_path / "sandybridge", threads=1)
     assert first == second

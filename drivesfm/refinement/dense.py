@@ -368,13 +368,14 @@ def _interp(patches, origins, scales, ids, xy, grad, mode):
     # separable weights as one (M, k, taps*taps) matrix: value, d/dx, d/dy
     if not grad:
         wts = (wy[:, :, None] * wx[:, None, :]).reshape(len(ids), 1, taps * taps)
-        return (wts.astype(np.float32) @ v)[:, 0], None, inside, (loc - clipped) / sc
+        # einsum, not `@`: BLAS's float32 products round per kernel (Determinism in docs/architecture.md)
+        return np.einsum("mkt,mtc->mkc", wts.astype(np.float32), v)[:, 0], None, inside, (loc - clipped) / sc
     gx = sc[:, 0] * moving[:, 0]      # d/dx_image = d/dloc * scale; zero where clamped
     gy = sc[:, 1] * moving[:, 1]
     wts = np.stack([wy[:, :, None] * wx[:, None, :],
                     wy[:, :, None] * dwx[:, None, :] * gx[:, None, None],
                     dwy[:, :, None] * wx[:, None, :] * gy[:, None, None]], 1)
-    out = wts.reshape(len(ids), 3, taps * taps).astype(np.float32) @ v     # (M, 3, C)
+    out = np.einsum("mkt,mtc->mkc", wts.reshape(len(ids), 3, taps * taps).astype(np.float32), v)  # (M, 3, C)
     return out[:, 0], out[:, 1:].transpose(0, 2, 1), inside, (loc - clipped) / sc
 
 

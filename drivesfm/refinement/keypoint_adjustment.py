@@ -347,6 +347,26 @@ class _BlockLayout:
         return idx
 
 
+def spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with A x = b for a batch of symmetric positive definite A (g, m, m), b (g, m).
+
+    Gaussian elimination without pivoting in elementwise numpy steps (no reduction, no BLAS or
+    LAPACK), so each rounding is the same whatever kernel the CPU makes OpenBLAS select:
+    ``np.linalg.solve``'s LAPACK gave other last bits per kernel (docs/architecture.md,
+    Determinism)."""
+    M = np.concatenate([A, b[..., None]], axis=2)
+    m = A.shape[1]
+    for k in range(m - 1):
+        factor = M[:, k + 1:, k] / M[:, k, k][:, None]
+        M[:, k + 1:, k + 1:] -= factor[:, :, None] * M[:, k, None, k + 1:]
+    c = M[:, :, m].copy()
+    x = np.empty_like(c)
+    for k in range(m - 1, -1, -1):
+        x[:, k] = c[:, k] / M[:, k, k]
+        c[:, :k] -= M[:, :k, k] * x[:, k, None]
+    return x
+
+
 def _solve_blocks(layout: _BlockLayout, hflat: np.ndarray, g_node: np.ndarray,
                   lam: np.ndarray, min_diag: float = 1e-6) -> np.ndarray:
     """LM steps per node (K, 2): (H + lam * clip(diag H)) dx = -g, one batch per block size."""
@@ -357,7 +377,7 @@ def _solve_blocks(layout: _BlockLayout, hflat: np.ndarray, g_node: np.ndarray,
         g = g_node[nodes].reshape(-1, m)
         d = np.clip(np.einsum("gii->gi", H), min_diag, 1e32)
         A = H + (lam[tracks][:, None] * d)[:, :, None] * np.eye(m)
-        step[nodes] = -np.linalg.solve(A, g[..., None])[..., 0].reshape(-1, n, 2)
+        step[nodes] = -spd_solve(A, g).reshape(-1, n, 2)
     return step
 
 
