@@ -18,7 +18,8 @@ repro: setup  ## run the whole ablation on the embedded synthetic sequence
 	@# byte-compile the project's code once: each of the 34 stages is a new Python process,
 	@# and where PYTHONDONTWRITEBYTECODE is set each would compile it again (0.3-0.4 s a stage)
 	$(BIN)/python -m compileall -q drivesfm stages
-	dvc repro
+	@# a failed run leaves the last complete run's report and metrics: say whether they are current
+	dvc repro || { $(BIN)/python -m drivesfm.provenance; exit 1; }
 
 test: setup  ## the test suite CI runs (slow tests excluded), one file per worker on 2 processes
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
