@@ -62,76 +62,6 @@ matching:
     min_num_trials: 100
     max_num_trials: 10000
     min_inlier_ratio: 0.25
-mapper:
-  init_max_forward_motion: 1.0
-  init_min_tri_angle: 4.0
-  init_min_num_inliers: 100
-  init_num_trials: 200
-  abs_pose_min_num_inliers: 30
-  abs_pose_max_error: 12.0
-  filter_max_reproj_error: 4.0
-  min_num_matches: 15
-  min_model_size: 3
-  multiple_models: true
-  max_num_models: 50
-  ba_local_num_images: 6
-  ba_global_max_num_iterations: 50
-  ba_global_frames_ratio: 1.1
-  ba_global_points_ratio: 1.1
-  ba_global_max_refinements: 5
-  ba_global_function_tolerance: 0.0
-  ba_local_max_num_iterations: 25
-  refine_intrinsics: false
-  num_threads: 1
-  filter_min_tri_angle: 1.5
-  tri_min_angle: 1.5
-  strategy: sequential
-  sequential:
-    init_window: 10
-    init_max_gap: 10
-    init_min_gap: 3
-    init_min_tri_angles:
-    - 4.0
-    - 3.0
-    - 2.0
-    - 1.5
-    - 1.0
-    init_relaxed_min_num_inliers:
-    - 50
-    relaxed:
-      abs_pose_min_num_inliers: 15
-      abs_pose_max_error: 16.0
-      abs_pose_min_inlier_ratio: 0.1
-    structure_less: true
-    max_skipped: 8
-    max_step_ratio: 3.0
-    max_rotation_deg: 15.0
-    global_ba_every: 0
-    merge: true
-    merge_min_points: 30
-    merge_max_error: 0.05
-  chunks:
-    length: 200
-    overlap: 30
-    align: points
-    min_inliers: 30
-    max_error: 0.05
-    refine: junctions
-    junction_frames: 60
-  global_mapper:
-    relative_poses: estimate
-    max_rotation_error_deg: 10.0
-    track_min_num_views: 3
-    positioning_loss_scale: 0.1
-    ba_num_iterations: 3
-    max_angular_reproj_error_deg: 1.0
-    max_normalized_reproj_error: 0.01
-    min_tri_angle_deg: 1.0
-    retriangulation: false
-    refine_focal_length: true
-    refine_principal_point: false
-    restore_camera: false
-    shared_focal: true
 refine:
   enabled: true
   dense_features:
@@ -207,6 +137,76 @@ refine:
         params:
         - 0.25
       iters: 100
+mapper:
+  init_max_forward_motion: 1.0
+  init_min_tri_angle: 4.0
+  init_min_num_inliers: 100
+  init_num_trials: 200
+  abs_pose_min_num_inliers: 30
+  abs_pose_max_error: 12.0
+  filter_max_reproj_error: 4.0
+  min_num_matches: 15
+  min_model_size: 3
+  multiple_models: true
+  max_num_models: 50
+  ba_local_num_images: 6
+  ba_global_max_num_iterations: 50
+  ba_global_frames_ratio: 1.1
+  ba_global_points_ratio: 1.1
+  ba_global_max_refinements: 5
+  ba_global_function_tolerance: 0.0
+  ba_local_max_num_iterations: 25
+  refine_intrinsics: false
+  num_threads: 1
+  filter_min_tri_angle: 1.5
+  tri_min_angle: 1.5
+  strategy: sequential
+  sequential:
+    init_window: 10
+    init_max_gap: 10
+    init_min_gap: 3
+    init_min_tri_angles:
+    - 4.0
+    - 3.0
+    - 2.0
+    - 1.5
+    - 1.0
+    init_relaxed_min_num_inliers:
+    - 50
+    relaxed:
+      abs_pose_min_num_inliers: 15
+      abs_pose_max_error: 16.0
+      abs_pose_min_inlier_ratio: 0.1
+    structure_less: true
+    max_skipped: 8
+    max_step_ratio: 3.0
+    max_rotation_deg: 15.0
+    global_ba_every: 0
+    merge: true
+    merge_min_points: 30
+    merge_max_error: 0.05
+  chunks:
+    length: 200
+    overlap: 30
+    align: points
+    min_inliers: 30
+    max_error: 0.05
+    refine: junctions
+    junction_frames: 60
+  global_mapper:
+    relative_poses: estimate
+    max_rotation_error_deg: 10.0
+    track_min_num_views: 3
+    positioning_loss_scale: 0.1
+    ba_num_iterations: 3
+    max_angular_reproj_error_deg: 1.0
+    max_normalized_reproj_error: 0.01
+    min_tri_angle_deg: 1.0
+    retriangulation: false
+    refine_focal_length: true
+    refine_principal_point: false
+    restore_camera: false
+    shared_focal: true
 road:
   classes:
   - road

@@ -5,8 +5,8 @@ defaults:
   - dataset: synthetic
   - features: sift
   - matching: mnn_ransac
-  - mapper: forward
   - refine: default
+  - mapper: forward  # after refine: the global preset sets refine keys (conf/mapper/global.yaml)
   - road: default
   - view: default  # the rerun recording per variant (reports/<variant>.rrd)
   - variants: ablation

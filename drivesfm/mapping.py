@@ -207,6 +207,12 @@ def reconstruct(image_dir: Path, names: list[str], camera: Camera, features: dic
                                            known_params=(camera.fx, camera.fy, camera.cx, camera.cy))
         if pose_counts is not None:
             extra["global"]["pairs"] = pose_counts
+        if chunked_mapping.uses_chunks(len(names), conf.chunks):
+            # rotation averaging and global positioning need the whole view graph at once;
+            # chunks mapped apart and merged would throw away what makes the mapper global
+            log.info("global strategy: %d frames mapped at once; mapper.chunks (length %d) applies to "
+                     "the sequential strategy only", len(names), int(conf.chunks.length))
+            extra["global"]["chunks"] = "not used: the global mapper maps the whole route at once"
     elif conf.strategy == "colmap":
         models = list(pycolmap.incremental_mapping(db_path, image_dir, work_dir / "models",
                                                    pipeline_options(conf, seed)).values())

@@ -3,7 +3,8 @@
 On the street of tests/street_scene.py: every frame in one model, accurate, the focal
 length (one, shared by x and y) refined from the known one (or held, or put back); the relative poses written for it agree with the ground truth; two
 runs give the same poses; a route the global mapper cannot map is a reported result
-(no model, its reason), not a crash. End to end: the tiny synthetic sequence through the
+(no model, its reason), not a crash; a route longer than ``mapper.chunks.length`` is
+mapped at once (chunks are the sequential strategy's) and the summary says so. End to end: the tiny synthetic sequence through the
 stages with ``mapper=global`` (map, refine_bundle, road, evaluate) to finite metrics.
 """
 from __future__ import annotations
@@ -18,8 +19,8 @@ import numpy as np
 import pytest
 import yaml
 
-from drivesfm import evaluation, global_mapping, mapping
-from drivesfm.config import compose_yaml
+from drivesfm import evaluation, global_mapping, mapping, refinement
+from drivesfm.config import compose_yaml, to_dict
 from drivesfm.io import write_png
 from drivesfm.poses import camera_poses
 from street_scene import CAMERA, observations, street, window_matches
@@ -53,6 +54,15 @@ def mapped(short_street):
 
 def test_global_preset_is_the_default_config_with_the_global_strategy():
     default, preset = compose()["mapper"], compose("mapper=global")["mapper"]
+    # ... and the global model's refinement: the camera height held loosely, whatever refine preset
+    for refine in ([], ["refine=low_memory"]):
+        base = to_dict(refinement.load_conf(compose(*refine)["refine"]))
+        glob = to_dict(refinement.load_conf(compose("mapper=global", *refine)["refine"]))
+        assert base["height_prior"]["height_sigma"] == 0.05 and glob["height_prior"]["height_sigma"] == 0.2
+        glob["height_prior"]["height_sigma"] = 0.05
+        assert glob == base, refine
+    assert compose("mapper=global", "refine.height_prior.height_sigma=0.1")["refine"]["height_prior"][
+        "height_sigma"] == 0.1
     assert set(preset) == set(mapping.default_conf)
     assert preset["strategy"] == "global" and default["strategy"] == "sequential"
     assert {**preset, "strategy": "sequential"} == default
@@ -121,6 +131,18 @@ def test_relative_poses_written_for_the_global_mapper_match_the_ground_truth(sho
             R = geom.cam2_from_cam1.rotation.matrix()
             angle = np.degrees(np.arccos(np.clip((np.trace(R_true.T @ R) - 1) / 2, -1, 1)))
             assert angle < 0.5, (a, b, angle)
+
+
+def test_a_route_longer_than_a_chunk_is_mapped_at_once_and_the_summary_says_so(short_street, mapped):
+    image_dir, names, poses, feats, matches = short_street
+    assert "chunks" not in mapped[1]["global"]  # 20 frames, chunks of 200: nothing to say
+    chunks = {"length": 12, "overlap": 4}  # the sequential strategy would map 2 chunks here
+    rec, stats = mapping.reconstruct(image_dir, names, CAMERA, feats, matches, {**GLOBAL, "chunks": chunks})
+    assert stats["num_models"] == 1 and stats["num_registered"] == NUM_FRAMES
+    assert "num_chunks" not in stats and stats["global"]["chunks"].startswith("not used")
+    a, b = camera_poses(mapped[0]), camera_poses(rec)
+    for name in a:  # the same model as without the chunk settings
+        np.testing.assert_array_equal(a[name], b[name])
 
 
 def test_global_mapper_is_deterministic(short_street, mapped):
