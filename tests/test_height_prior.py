@@ -124,3 +124,36 @@ def test_frames_with_too_few_road_points_for_a_plane_still_hold_the_height(scene
     assert on_["num_frames_with_height_residuals"] > off["num_frames_with_height_residuals"]
     assert first_on < 0.85 * first_off, (first_on, first_off)  # measured: 0.016 against 0.020 m
     assert all_on < all_off
+
+
+def perturbed(rec, eps: float, seed: int = 1):
+    """A copy of ``rec`` with every camera centre and point coordinate times (1 + u), u uniform in
+    [-eps, eps] (rotations kept): a change of its input at the level of float rounding."""
+    import pycolmap
+
+    out = copy(rec)
+    rng = np.random.default_rng(seed)
+    for i in sorted(out.reg_image_ids()):
+        im = out.images[i]
+        R = im.cam_from_world().rotation.matrix()
+        c = -R.T @ np.asarray(im.cam_from_world().translation) * (1 + eps * rng.uniform(-1, 1, 3))
+        out.frame(im.frame_id).set_cam_from_world(im.camera_id, pycolmap.Rigid3d(pycolmap.Rotation3d(R), -R @ c))
+    for p in sorted(out.point3D_ids()):
+        out.points3D[p].xyz = np.asarray(out.points3D[p].xyz) * (1 + eps * rng.uniform(-1, 1, 3))
+    return out
+
+
+def test_a_rounding_level_perturbation_gives_the_same_result(scene, drifted, corrected):  # noqa: F811
+    """1e-6 relative on every centre and point: the adjustment converges (by its tolerance, not the
+    iteration cap) to the same model, within 1e-4 of the route's length, and the same ATE within 0.1 %."""
+    ref, ref_stats = corrected
+    assert ref_stats["stop"] == "function_tolerance" and ref_stats["failed_solves"] == 0
+    rec = perturbed(drifted, 1e-6)
+    stats = height_prior.height_prior_adjustment(rec, scene["labels"], None)
+    assert stats["stop"] == "function_tolerance"
+    a, b = camera_poses(rec), camera_poses(ref)
+    centres = np.array([b[n][:3, 3] for n in scene["names"]])
+    length = np.linalg.norm(np.diff(centres, axis=0), axis=1).sum()
+    moved = max(np.linalg.norm(a[n][:3, 3] - b[n][:3, 3]) for n in scene["names"])
+    assert moved < 1e-4 * length, (moved, length)
+    assert ate(scene, rec) == pytest.approx(ate(scene, ref), rel=1e-3)

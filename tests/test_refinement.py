@@ -345,3 +345,53 @@ def test_schur_solver_matches_a_dense_solve(shared_focal):
     step = np.linalg.solve(H, -g)
     np.testing.assert_allclose(dr, step[:nr], rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(dx.ravel(), step[nr:], rtol=1e-8, atol=1e-10)
+
+
+def test_schur_solver_gives_no_step_for_a_system_that_is_not_positive_definite():
+    """An indefinite image-space block makes the reduced system indefinite: no step (the LM loop damps
+    more), where a least-squares fallback gave a minimum-norm step that rounding decides."""
+    from types import SimpleNamespace
+
+    from drivesfm.refinement.levenberg import SchurSolver
+
+    rng = np.random.default_rng(5)
+    m, n_pts, nr = 40, 10, 12
+    pt = np.repeat(np.arange(n_pts), 4)
+    ridx = np.tile(np.arange(nr).reshape(2, 6), (m // 2, 1))
+    huv = np.tile(np.diag([1.0, -1.0]), (m, 1, 1))           # indefinite
+    a_r, a_x, guv = rng.normal(size=(m, 2, 6)), rng.normal(size=(m, 2, 3)), rng.normal(size=(m, 2))
+    solver = SchurSolver(SimpleNamespace(pt=pt), SimpleNamespace(ridx=ridx, nr=nr), n_pts)
+    assert solver.solve(*solver.normal_equations(huv, guv, a_r, a_x), 1e-4) is None
+    huv = np.tile(np.eye(2), (m, 1, 1))
+    dr, dx = solver.solve(*solver.normal_equations(huv, guv, a_r, a_x), 1e-4)
+    assert np.all(np.isfinite(dr)) and np.all(np.isfinite(dx))
+
+
+def test_minimise_damps_more_when_a_step_cannot_be_solved():
+    """A problem whose damped system is solvable only with enough damping: the loop grows the damping
+    as after a rejected step, counts the failures, and converges to the minimum."""
+    from drivesfm.refinement.levenberg import Step, minimise
+
+    target = np.array([3.0, -2.0])
+
+    class Quadratic:
+        def evaluate(self, x):
+            return 0.5 * float(((x - target) ** 2).sum()), None
+
+        def linearise(self, x, state):
+            return x - target
+
+        def propose(self, x, state, g, lam):
+            if lam < 1e-2:
+                return None
+            d = -g / (1 + lam)
+            return Step(x + d, float(-(g @ d) - 0.5 * d @ d), float(np.linalg.norm(d)), float(np.linalg.norm(x)))
+
+    run = minimise(Quadratic(), np.zeros(2), 100, 1e-12)
+    assert run.failed_solves > 0 and run.stop == "function_tolerance"
+    np.testing.assert_allclose(run.params, target, atol=1e-5)
+    # a problem that can never be solved stops at the largest damping
+    never = Quadratic()
+    never.propose = lambda *a: None
+    run = minimise(never, np.zeros(2), 1000, 1e-12)
+    assert run.stop == "max_damping" and run.accepted_steps == 0 and run.iterations < 100

@@ -306,10 +306,13 @@ class _FeaturemetricProblem:
         huv, guv, a_r, a_x = self.residuals.linearise(state, R, intr)
         return (huv, guv, a_r, a_x) + self.solver.normal_equations(huv, guv, a_r, a_x)
 
-    def propose(self, params, state, lin, lam) -> Step:
+    def propose(self, params, state, lin, lam) -> Step | None:
         R, cc, intr, Xu = params
         huv, guv, a_r, a_x, S, g_r, V, g_x, hrx = lin
-        dr, dx = self.solver.solve(S, g_r, V, g_x, hrx, lam)
+        solved = self.solver.solve(S, g_r, V, g_x, hrx, lam)
+        if solved is None:
+            return None
+        dr, dx = solved
         full = np.concatenate([dr, [0.0]])
         duv_r = (a_r @ full[self.layout.ridx][:, :, None])[..., 0]
         duv_x = (a_x @ dx[self.obs.pt][:, :, None])[..., 0]
@@ -375,6 +378,7 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
         "num_observations_behind_camera": int((~ok1).sum()),
         "initial_cost": float(run.initial_cost), "final_cost": float(run.final_cost),
         "iterations": int(run.iterations), "accepted_steps": run.accepted_steps,
+        "stop": run.stop, "failed_solves": int(run.failed_solves),
         "time_s": time.perf_counter() - t0,
     })
     log.info("BA: %d images, %d points, %d obs; reprojection error %.3f -> %.3f px; "

@@ -271,13 +271,16 @@ class _HeightPriorProblem:
         np.add.at(g_r, idx.ravel(), g_n.ravel())
         return huv, guv, a_r, a_x, S, g_r, V, g_x, hrx, idx, g_n, tangents
 
-    def propose(self, params, state, lin, lam) -> Step:
+    def propose(self, params, state, lin, lam) -> Step | None:
         from scipy.spatial.transform import Rotation
 
         R, cc, X, N = params
         layout = self.layout
         huv, guv, a_r, a_x, S, g_r, V, g_x, hrx, idx, g_n, tangents = lin
-        dr, dx = self.solver.solve(S, g_r, V, g_x, hrx, lam)
+        solved = self.solver.solve(S, g_r, V, g_x, hrx, lam)
+        if solved is None:
+            return None
+        dr, dx = solved
         full = np.concatenate([dr, [0.0]])
         duv = (a_r @ full[layout.ridx][:, :, None])[..., 0] + (a_x @ dx[self.obs_pt][:, :, None])[..., 0]
         d_n = full[idx]
@@ -381,6 +384,7 @@ def height_prior_adjustment(rec, labels: Callable[[str], np.ndarray] | Mapping[s
         "reprojection_error_before_px": err0, "reprojection_error_after_px": err1,
         "initial_cost": run.initial_cost, "final_cost": run.final_cost,
         "iterations": int(run.iterations), "accepted_steps": int(run.accepted_steps),
+        "stop": run.stop, "failed_solves": int(run.failed_solves),
         "time_s": time.perf_counter() - t0,
     })
     log.info("height-prior BA: %d images, %d height residuals; camera-height spread %.1f %% -> %.1f %%; "

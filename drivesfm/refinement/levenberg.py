@@ -52,8 +52,9 @@ class Problem(Protocol):
     def linearise(self, params, state) -> Any:
         """The local model at ``params`` (normal equations), reused until a step is accepted."""
 
-    def propose(self, params, state, lin, lam: float) -> Step:
-        """The step of the system damped by ``lam``."""
+    def propose(self, params, state, lin, lam: float) -> Step | None:
+        """The step of the system damped by ``lam``; None when it cannot be solved (then the
+        damping grows, as after a rejected step)."""
 
 
 @dataclass
@@ -64,6 +65,12 @@ class Result:
     final_cost: float
     iterations: int
     accepted_steps: int
+    stop: str                # why it stopped: one of STOPS
+    failed_solves: int = 0   # damped systems that were not positive definite
+
+
+#: Why :func:`minimise` stopped (``Result.stop``).
+STOPS = ("function_tolerance", "parameter_tolerance", "max_damping", "max_iterations")
 
 
 #: Damping of the first step, and the damping beyond which a rejected step ends the run.
@@ -84,12 +91,21 @@ def minimise(problem: Problem, params, max_iterations: int, function_tolerance: 
     cost, state = problem.evaluate(params)
     cost0, lam, nu = cost, INITIAL_DAMPING, 2.0
     ftol, ptol = float(function_tolerance), float(parameter_tolerance)
-    it, accepted, lin = 0, 0, None
+    it, accepted, failed, lin, stop = 0, 0, 0, None, "max_iterations"
     for it in range(int(max_iterations)):
         if lin is None:
             lin = problem.linearise(params, state)
         step = problem.propose(params, state, lin, lam)
+        if step is None:   # the damped system is not positive definite: damp more
+            failed += 1
+            lam, nu = (float(v) for v in update_damping(lam, nu, False, 0.0))
+            log.debug("%s it %d: no step (not positive definite) lam %.3g", name, it, lam)
+            if lam > MAX_DAMPING:
+                stop = "max_damping"
+                break
+            continue
         if not step.predicted > ftol * cost:
+            stop = "function_tolerance"
             break   # the model predicts no useful decrease: converged
         new_cost, new_state = problem.evaluate(step.params)
         actual = cost - new_cost
@@ -101,13 +117,15 @@ def minimise(problem: Problem, params, max_iterations: int, function_tolerance: 
         if accept:
             params, state, lin = step.params, new_state, None
             accepted += 1
-            done = actual <= ftol * cost or step.norm <= ptol * (step.params_norm + ptol)
+            small, flat = step.norm <= ptol * (step.params_norm + ptol), actual <= ftol * cost
             cost = new_cost
-            if done:
+            if flat or small:
+                stop = "function_tolerance" if flat else "parameter_tolerance"
                 break
         elif lam > MAX_DAMPING:
+            stop = "max_damping"
             break
-    return Result(params, state, float(cost0), float(cost), it + 1, accepted)
+    return Result(params, state, float(cost0), float(cost), it + 1, accepted, stop, failed)
 
 
 class SchurSolver:
@@ -192,7 +210,12 @@ class SchurSolver:
         return (off + off.T + diag)[:self.nr, :self.nr]
 
     def solve(self, S, g_r, V, g_x, hrx, lam):
-        """Camera step ``dr`` and point step ``dx`` of the damped system (Schur complement)."""
+        """Camera step ``dr`` and point step ``dx`` of the damped system (Schur complement); None
+        when the reduced system is not positive definite in floating point.
+
+        No least-squares fallback: its minimum-norm step along a near-null direction is set by
+        rounding (and an SVD costs seconds); more damping gives a step that is not.
+        """
         op, ridx, nr, n_pts = self.op, self.ridx, self.nr, self.n_pts
         dV = np.clip(np.einsum("pii->pi", V), 1e-6, 1e32)
         Vinv = np.linalg.inv(V + lam * dV[:, :, None] * np.eye(3))
@@ -204,11 +227,11 @@ class SchurSolver:
             Sch = S + np.diag(lam * dS) - self.reduced_coupling(hrx, Y)
             y = (Y @ g_x[op][:, :, None])[..., 0]
             rhs = -(g_r - np.bincount(ridx.ravel(), weights=y.ravel(), minlength=nr + 1)[:nr])
-            try:
-                dr = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Sch, lower=True, check_finite=False),
+            try:   # not positive definite (or not finite): no step; the caller damps more
+                dr = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Sch, lower=True, check_finite=True),
                                             rhs, check_finite=False)
             except (np.linalg.LinAlgError, ValueError):
-                dr = np.linalg.lstsq(Sch, rhs, rcond=None)[0]
+                return None
             full = np.concatenate([dr, [0.0]])
             w = (hrx.transpose(0, 2, 1) @ full[ridx][:, :, None])[..., 0]      # (M,3)
             wt = np.stack([np.bincount(op, weights=w[:, k], minlength=n_pts) for k in range(3)], 1)
