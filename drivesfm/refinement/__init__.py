@@ -53,8 +53,10 @@ keypoints (it aligns features, not keypoints): see docs/refinement.md.
 
 Lower level (modules): ``refinement.dense`` (``DenseExtractor``, ``extract_features``,
 ``FeaturePatches.interpolate``), ``refinement.keypoint_adjustment`` (``build_tracks``,
-``keypoint_adjustment``), ``refinement.bundle_adjustment`` (``bundle_adjustment``,
-``reprojection_errors``).
+``keypoint_adjustment``), ``refinement.bundle_adjustment`` (``bundle_adjustment``),
+``refinement.height_prior`` (``height_prior_adjustment``), and what both BAs share:
+``refinement.problem`` (``gather``, ``project``, ``write_back``, ``reprojection_errors``) and
+``refinement.levenberg`` (``minimise``, the one Levenberg-Marquardt loop, and ``SchurSolver``).
 Results are deterministic: no random initialisation anywhere.
 """
 from __future__ import annotations

@@ -372,6 +372,9 @@ def height_prior_adjustment(rec, labels: Callable[[str], np.ndarray] | Mapping[s
     err0 = _reprojection(pb, pb.R, pb.c, pb.X)
     run = minimise(problem, (pb.R.copy(), pb.c.copy(), pb.X.copy(), setup.normals), int(c.max_iterations),
                    float(c.function_tolerance), name="height-prior BA")
+    if run.stop != "function_tolerance":   # the result is where the loop stopped, not a minimum
+        log.warning("height-prior BA stopped by %s after %d iterations (%d damped systems not "
+                    "positive definite)", run.stop, run.iterations, run.failed_solves)
     R, cc, X, _ = run.params
     write_back(rec, pb, R, cc, X, np.arange(len(pb.point_ids)))
     ro = setup.road_obs
