@@ -134,7 +134,7 @@ stages:
       - segment.moving
       - matching
       - seed
-      - variants  # whether a variant uses the policy (none: nothing is classified)
+      - keypoint_sets  # whether a variant uses the policy (none: nothing is classified)
     outs:
       - features/moving
     metrics:
@@ -388,6 +388,8 @@ stages:
           - evaluation
           - report
           - view
+          - inputs
+          - keypoint_sets
     outs:
       - reports/report.md:
           cache: false

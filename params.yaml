@@ -278,6 +278,10 @@ executor:
   chunk_size: null
   library_threads: 1
 inputs: {}
+keypoint_sets:
+- all
+- moving
+- static
 seed: 0
 temporal:
   k: 5

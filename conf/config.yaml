@@ -17,6 +17,9 @@ defaults:
 # model), name -> path, computed when conf/ is composed after the whole config is checked
 # (drivesfm.inputs): DVC tracks them through the input@<name> stages. Do not edit.
 inputs: ${drivesfm.inputs:}
+# The keypoint sets the variants use (all | static | moving), computed: moving_keypoints
+# declares it rather than the variants, so a new temporal.k does not re-run it. Do not edit.
+keypoint_sets: ${drivesfm.keypoint_sets:}
 
 # Seed of every randomised step after data generation (RANSAC, mapping).
 seed: 0

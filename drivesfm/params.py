@@ -26,7 +26,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from .config import ConfigError, compose_yaml, integer, merge, number, optional, to_dict
+from .config import ConfigError, choice, compose_yaml, integer, list_of, merge, number, optional, to_dict
 
 #: Top-level group -> module with its ``default_conf`` (and ``rules``, or ``load_conf``).
 GROUPS = {
@@ -50,10 +50,13 @@ default_conf: dict[str, Any] = {
     "seed": 0,             # RANSAC and mapping
     # the window every windowed variant reads (drivesfm.pairs: k, and the adaptive max_k)
     "temporal": {"k": 5, "max_k": 10, "weak_fraction": 0.25},
+    # computed when conf/ is composed (drivesfm.composition): the variants' keypoint sets
+    "keypoint_sets": ["all"],
 }
 rules = {
     "seed": integer(min=0),
     "temporal": {"k": integer(min=1), "max_k": optional(integer(min=1)), "weak_fraction": number(min=0, max=1)},
+    "keypoint_sets": list_of(choice("all", "static", "moving")),
 }
 
 

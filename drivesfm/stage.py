@@ -41,7 +41,13 @@ class Terminated(SystemExit):
     """Raised in the main thread when the process receives SIGTERM."""
 
 
+#: The signal number once SIGTERM arrived: an exception raised from the handler inside a
+#: pybind11 call (pycolmap's) can reach us as another type (a TypeError of the binding).
+_received: list[int] = []
+
+
 def _terminate(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+    _received.append(signum)
     raise Terminated(128 + signum)
 
 
@@ -98,12 +104,14 @@ def run(main: Callable[[DictConfig, list[str]], dict | None], stage: str,
         start = time.perf_counter()
         steps = main(params, args)
         timing.write(name, time.perf_counter() - start, steps)
-    except USER_ERRORS as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
-    except Terminated:
-        print(f"error: {name}: terminated by SIGTERM; its temporary outputs were removed",
-              file=sys.stderr)
+    except BaseException as err:
+        if isinstance(err, Terminated) or _received:
+            print(f"error: {name}: terminated by SIGTERM; its temporary outputs were removed",
+                  file=sys.stderr)
+            raise Terminated(128 + (_received or [signal.SIGTERM])[0]) from None
+        if isinstance(err, USER_ERRORS):
+            print(f"error: {err}", file=sys.stderr)
+            sys.exit(2)
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)

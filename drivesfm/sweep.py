@@ -114,7 +114,7 @@ def markdown(df: pd.DataFrame, png_name: str) -> list[str]:
 
 def plot(df: pd.DataFrame, path: Path) -> None:
     """ATE vs K, one panel per sequence; exhaustive pairing as a horizontal line."""
-    from .report import pyplot
+    from .figures import pyplot
 
     plt = pyplot()
     groups = list(df.groupby("sequence", sort=False))

@@ -51,6 +51,12 @@ def load_conf(conf: Any, where: str = "variants") -> DictConfig:
     return OmegaConf.create(out)
 
 
+def keypoint_sets(variants: Any) -> list[str]:
+    """The keypoint sets the variants use, sorted (params.yaml's computed ``keypoint_sets``)."""
+    tree = to_dict(variants) if isinstance(variants, DictConfig) else dict(variants or {})
+    return sorted({(v or {}).get("keypoints", default_conf["keypoints"]) for v in tree.values()})
+
+
 def method_stages(name: str, variant) -> list[str]:
     """The stages whose wall time is the variant's time (shared ones included)."""
     masking = {"all": [], "static": ["segment", "mask_keypoints"], "moving": ["segment", "moving_keypoints"]}

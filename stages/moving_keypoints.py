@@ -7,12 +7,14 @@ static-class keypoints and the kept ones), ``states.h5`` (per image, one int8 st
 keypoint of ``features/all``: 0 static class, 1 kept, 2 moving, 3 unsure) and
 ``summary.json`` (counts per frame). When no variant has ``keypoints: moving`` nothing is
 classified: the folder holds only a ``summary.json`` that says so (no stage reads it then).
-Params: ``segment.moving``, ``matching``, ``seed``, ``variants`` (whether one uses the policy).
+Params: ``segment.moving``, ``matching``, ``seed``, ``keypoint_sets`` (computed from the
+variants when conf/ is composed: whether one uses the policy; the variants themselves, which
+hold ``temporal.k``, are read only to check that it is current).
 """
 import logging
 
-from drivesfm import artifacts, features
-from drivesfm.config import to_dict
+from drivesfm import artifacts, features, variants
+from drivesfm.config import ConfigError, to_dict
 from drivesfm.io import atomic_path, read_label_image
 from drivesfm.segmentation import moving
 from drivesfm.sequence import Sequence
@@ -22,7 +24,11 @@ log = logging.getLogger("drivesfm")
 
 
 def main(params, args):
-    if not any(v.get("keypoints") == "moving" for v in to_dict(params.variants).values()):
+    sets = list(params.keypoint_sets)
+    if sets != variants.keypoint_sets(params.variants):
+        raise ConfigError(f"params.yaml: keypoint_sets {sets} are not the variants' "
+                          f"{variants.keypoint_sets(params.variants)}: recompose it with `make params`")
+    if "moving" not in sets:
         log.info("moving_keypoints: no variant has keypoints: moving; nothing to classify")
         with atomic_path(artifacts.keypoints_dir("moving"), is_dir=True) as tmp:
             artifacts.write_summary(tmp, {"policy": "moving", "classified": False,

@@ -166,7 +166,8 @@ def test_repro_writes_report_and_finite_metrics(workspace):
     assert len(moving["counts_per_frame"]) == TINY["num_frames"]
     for fig in ("trajectories.png", "frame_errors.png", "masking.png", "road_surface.png", "camera_heights.png"):
         assert (workspace / "reports" / "figures" / fig).stat().st_size > 1000
-    assert report.splitlines()[2] == "## Table 1"  # after the provenance stamp and the title
+    headings = [ln for ln in report.splitlines() if ln.startswith("## ")]
+    assert headings[0] == "## Table 1", headings  # the first section, after the title and the run's header
     assert "| Method | ATE (m) | Time (min) | Registered | Pairs |" in report
     assert "| Method | Road scale | Scale error (%) | ATE SE(3) road scale (m) | ATE path length (m) |" in report
     proc = sh([sys.executable, "-m", "drivesfm.provenance"], workspace)

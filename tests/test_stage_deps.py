@@ -37,7 +37,9 @@ INCIDENTAL = {
     # it reads the segment config through the package, which imports its `moving` policy
     "segment_model": {"drivesfm/features.py", "drivesfm/matching.py"},
     # `from drivesfm.segmentation import moving` runs the package's __init__
-    "moving_keypoints": SEGMENTATION_PACKAGE,
+    # ... and checks params.yaml's computed keypoint_sets against the variants (changes no output)
+    "moving_keypoints": SEGMENTATION_PACKAGE | {"drivesfm/variants.py", "drivesfm/pairs/__init__.py",
+                                                "drivesfm/pairs/window.py", "drivesfm/pairs/revisits.py"},
     # the revisits (pairs.revisits) compute their descriptors with it; pair only checks their keys
     "pair": {"drivesfm/matching.py"},
     # variants.py (labels) validates pair configs
