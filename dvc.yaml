@@ -210,10 +210,7 @@ stages:
       cmd: python -m stages.map ${key}
       deps:
         - stages/map.py
-        - drivesfm/mapping.py
-        - drivesfm/sequential_mapping.py
-        - drivesfm/chunked_mapping.py
-        - drivesfm/global_mapping.py
+        - drivesfm/mapping
         - data/sequence/frames.txt
         - data/sequence/camera.json
         - data/sequence/images

@@ -100,7 +100,7 @@ def run_one(inputs: Path, conf: dict, seed: int, out: Path) -> None:
 
     os.environ.setdefault("DRIVESFM_PROGRESS", "0")
     logging.basicConfig(level=logging.WARNING, format="    %(name)s: %(message)s")
-    logging.getLogger("drivesfm.chunked_mapping").setLevel(logging.INFO)
+    logging.getLogger("drivesfm.mapping.chunked").setLevel(logging.INFO)
     from drivesfm import evaluation, mapping
     from drivesfm.poses import camera_poses
     from drivesfm.sequence import Camera

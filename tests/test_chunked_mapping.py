@@ -13,7 +13,7 @@ import pickle
 import numpy as np
 import pytest
 
-from drivesfm import chunked_mapping, evaluation, mapping
+from drivesfm import evaluation, mapping
 from drivesfm.config import ConfigError
 from drivesfm.io import write_png
 from drivesfm.poses import camera_poses
@@ -24,10 +24,10 @@ CHUNKS = {"length": 40, "overlap": 10}
 
 
 def test_chunk_ranges_cover_the_route_with_the_overlap():
-    assert chunked_mapping.chunk_ranges(100, 40, 10) == [(0, 40), (30, 70), (60, 100)]
-    assert chunked_mapping.chunk_ranges(150, 200, 30) == [(0, 150)]
+    assert mapping.chunked.chunk_ranges(100, 40, 10) == [(0, 40), (30, 70), (60, 100)]
+    assert mapping.chunked.chunk_ranges(150, 200, 30) == [(0, 150)]
     for n, length, overlap in [(411, 200, 30), (1000, 200, 30), (201, 200, 30), (97, 40, 10)]:
-        ranges = chunked_mapping.chunk_ranges(n, length, overlap)
+        ranges = mapping.chunked.chunk_ranges(n, length, overlap)
         assert ranges[0][0] == 0 and ranges[-1][1] == n
         assert all(e - s <= length for s, e in ranges), ranges
         assert all(a[1] - b[0] >= overlap for a, b in zip(ranges, ranges[1:])), ranges
@@ -39,7 +39,7 @@ def test_chunk_config_is_checked():
         mapping.load_conf({"chunks": {"length": 30, "overlap": 30}})
     with pytest.raises(ConfigError, match="mapper.chunks.align"):
         mapping.load_conf({"chunks": {"align": "poses"}})
-    assert not chunked_mapping.uses_chunks(1000, mapping.load_conf({"chunks": {"length": 0}}).chunks)
+    assert not mapping.chunked.uses_chunks(1000, mapping.load_conf({"chunks": {"length": 0}}).chunks)
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +128,7 @@ def test_a_chunk_that_cannot_be_aligned_starts_a_new_model(long_street):
 
 
 def test_chunk_tasks_are_plain_data(tmp_path):
-    task = chunked_mapping.ChunkTask(0, 0, 40, str(tmp_path / "db"), list(range(1, 41)),
+    task = mapping.chunked.ChunkTask(0, 0, 40, str(tmp_path / "db"), list(range(1, 41)),
                                      [f"{i:06d}.png" for i in range(40)], dict(mapping.default_conf), 0,
                                      str(tmp_path / "chunk"))
     assert pickle.loads(pickle.dumps(task)) == task

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from drivesfm import evaluation, global_mapping, mapping, refinement
+from drivesfm import evaluation, mapping, refinement
 from drivesfm.config import compose_yaml, to_dict
 from drivesfm.io import write_png
 from drivesfm.poses import camera_poses
@@ -66,7 +66,7 @@ def test_global_preset_is_the_default_config_with_the_global_strategy():
     assert set(preset) == set(mapping.default_conf)
     assert preset["strategy"] == "global" and default["strategy"] == "sequential"
     assert {**preset, "strategy": "sequential"} == default
-    assert preset["global_mapper"] == global_mapping.default_conf
+    assert preset["global_mapper"] == mapping.global_.default_conf
     assert mapping.load_conf(preset).strategy == "global"
 
 
@@ -120,7 +120,7 @@ def test_relative_poses_written_for_the_global_mapper_match_the_ground_truth(sho
 
     image_dir, names, poses, feats, matches = short_street
     ids = mapping.build_database(tmp_path / "db.db", image_dir, names, CAMERA, feats, matches)
-    counts = global_mapping.write_relative_poses(tmp_path / "db.db", CAMERA, feats, matches, ids, seed=0)
+    counts = mapping.global_.write_relative_poses(tmp_path / "db.db", CAMERA, feats, matches, ids, seed=0)
     assert counts["posed"] == len(matches) and counts["unposed"] == 0
     with pycolmap.Database.open(tmp_path / "db.db") as db:
         for a, b in [(names[0], names[1]), (names[5], names[9])]:

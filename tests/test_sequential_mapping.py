@@ -77,7 +77,7 @@ class _TwoViewOracle:
 def _initial_pair(passes, num_frames=12, **conf):
     import pycolmap
 
-    from drivesfm.sequential_mapping import SequentialMapper, load_conf
+    from drivesfm.mapping.sequential import SequentialMapper, load_conf
 
     mapper = SequentialMapper.__new__(SequentialMapper)  # no database: only the pair search runs
     mapper.conf = load_conf(conf)

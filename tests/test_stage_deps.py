@@ -116,8 +116,8 @@ def test_stage_declares_the_library_code_it_runs(stage):
 
 
 def test_the_closure_sees_relative_imports():
-    # map -> drivesfm.mapping -> `from . import sequential_mapping`: what was missing before
-    assert "drivesfm/sequential_mapping.py" in library_closure(ROOT / "stages" / "map.py")
+    # map -> drivesfm.mapping -> `from . import sequential`: what was missing before
+    assert "drivesfm/mapping/sequential.py" in library_closure(ROOT / "stages" / "map.py")
 
 
 def import_graph() -> dict[str, set[str]]:
@@ -167,13 +167,8 @@ def import_circles(graph: dict[str, set[str]]) -> list[set[str]]:
     return circles
 
 
-#: Import circles still to be taken apart (issue 26): the dispatcher and the chunked mapper import
-#: each other (``pipeline_options``).
-KNOWN_CIRCLES = [{"drivesfm/mapping.py", "drivesfm/chunked_mapping.py"}]
-
-
 def test_no_module_imports_the_package_back_in_a_circle():
-    circles = [c for c in import_circles(import_graph()) if c not in KNOWN_CIRCLES]
+    circles = import_circles(import_graph())
     assert not circles, f"import circles: {[sorted(c) for c in circles]}"
 
 

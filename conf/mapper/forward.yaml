@@ -21,7 +21,7 @@ refine_intrinsics: false
 num_threads: 1  # 2 threads make COLMAP's mapper non-deterministic (docs/architecture.md)
 filter_min_tri_angle: 1.5  # degrees
 tri_min_angle: 1.5         # degrees
-# sequential: frames registered in temporal order (drivesfm.sequential_mapping); colmap: COLMAP's pipeline
+# sequential: frames registered in temporal order (drivesfm.mapping.sequential); colmap: COLMAP's pipeline
 strategy: sequential
 sequential:
   init_window: 10
@@ -39,7 +39,7 @@ sequential:
   merge_min_points: 30
   merge_max_error: 0.05
 # a route longer than chunks.length frames is mapped in chunks overlapping by chunks.overlap
-# frames, aligned and merged (drivesfm.chunked_mapping; sequential strategy); length 0: never
+# frames, aligned and merged (drivesfm.mapping.chunked; sequential strategy); length 0: never
 chunks:
   length: 200
   overlap: 30
@@ -48,7 +48,7 @@ chunks:
   max_error: 0.05
   refine: junctions # after the merge: bundle adjustment around each junction (junctions) or of the whole model (global)
   junction_frames: 60
-# the global strategy's options (drivesfm.global_mapping; preset conf/mapper/global.yaml)
+# the global strategy's options (drivesfm.mapping.global_; preset conf/mapper/global.yaml)
 global_mapper:
   relative_poses: estimate   # fit each pair's relative pose on its verified inliers (colmap: COLMAP decomposes)
   max_rotation_error_deg: 10.0

@@ -1,5 +1,5 @@
 # @package _global_
-# COLMAP's global mapper (GLOMAP) on the variant's database: `-S mapper=global` (drivesfm.global_mapping).
+# COLMAP's global mapper (GLOMAP) on the variant's database: `-S mapper=global` (drivesfm.mapping.global_).
 # The incremental keys are restated (code defaults) and unused but num_threads, min_num_matches,
 # min_model_size and refine_intrinsics; routes are never chunked (chunks apply to sequential only).
 # The package is _global_ so that the preset also sets the refinement that suits a global model
@@ -27,7 +27,7 @@ mapper:
   num_threads: 1  # 2 threads make COLMAP's mapper non-deterministic (docs/architecture.md)
   filter_min_tri_angle: 1.5  # degrees
   tri_min_angle: 1.5         # degrees
-  # sequential: frames registered in temporal order (drivesfm.sequential_mapping); colmap: COLMAP's pipeline
+  # sequential: frames registered in temporal order (drivesfm.mapping.sequential); colmap: COLMAP's pipeline
   strategy: global
   sequential:
     init_window: 10
@@ -45,7 +45,7 @@ mapper:
     merge_min_points: 30
     merge_max_error: 0.05
   # a route longer than chunks.length frames is mapped in chunks overlapping by chunks.overlap
-  # frames, aligned and merged (drivesfm.chunked_mapping; sequential strategy); length 0: never
+  # frames, aligned and merged (drivesfm.mapping.chunked; sequential strategy); length 0: never
   chunks:
     length: 200
     overlap: 30
@@ -54,7 +54,7 @@ mapper:
     max_error: 0.05
     refine: junctions # after the merge: bundle adjustment around each junction (junctions) or of the whole model (global)
     junction_frames: 60
-  # the global strategy's options (drivesfm.global_mapping; preset conf/mapper/global.yaml)
+  # the global strategy's options (drivesfm.mapping.global_; preset conf/mapper/global.yaml)
   global_mapper:
     relative_poses: estimate   # fit each pair's relative pose on its verified inliers (colmap: COLMAP decomposes)
     max_rotation_error_deg: 10.0

@@ -45,8 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from .config import ConfigError, integer, list_of, merge, number
-from .progress import progress
+from ..config import ConfigError, integer, list_of, merge, number
+from ..progress import progress
 
 log = logging.getLogger(__name__)
 

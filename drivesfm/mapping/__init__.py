@@ -4,10 +4,15 @@ A COLMAP database is built in a scratch folder (the caller's ``work_dir``, e.g.
 inside the stage's temporary output, or a temporary directory) from the features
 and verified matches (one shared PINHOLE camera with the known intrinsics, held fixed),
 then one of three mappers runs (``strategy``): the sequence-aware incremental mapper
-(``sequential``, drivesfm.sequential_mapping, chunked on long routes), COLMAP's
+(``sequential``, drivesfm.mapping.sequential, chunked on long routes), COLMAP's
 incremental pipeline with initialisation settings that work for forward motion
-(``colmap``), or COLMAP's global mapper (``global``, drivesfm.global_mapping). The
+(``colmap``), or COLMAP's global mapper (``global``, drivesfm.mapping.global_). The
 largest model is kept and written as a COLMAP binary model.
+
+The package: this dispatcher (``reconstruct``, the mapper config ``default_conf``/``rules``/
+``load_conf``), ``colmap`` (the database and pycolmap's options, a leaf; ``build_database`` and
+``pipeline_options`` are re-exported here), and the mappers ``sequential``, ``chunked`` and
+``global_``.
 """
 from __future__ import annotations
 
@@ -15,18 +20,17 @@ import logging
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
-from . import chunked_mapping, global_mapping, sequential_mapping
-from .config import ConfigError, choice, integer, merge, number
-from .sequence import Camera
+from ..config import choice, integer, merge, number
+from ..sequence import Camera
+from . import chunked, global_, sequential
+from .colmap import build_database, pipeline_options
 
 log = logging.getLogger(__name__)
 
 default_conf = {
-    # sequential: frames registered in temporal order (drivesfm.sequential_mapping);
+    # sequential: frames registered in temporal order (drivesfm.mapping.sequential);
     # colmap: COLMAP's own incremental pipeline (unordered next-image selection);
-    # global: COLMAP's global mapper (GLOMAP) on the same database (drivesfm.global_mapping).
+    # global: COLMAP's global mapper (GLOMAP) on the same database (drivesfm.mapping.global_).
     "strategy": "sequential",
     # COLMAP's defaults (0.95, 16 deg) find no initial pair on forward-moving
     # driving footage: the baseline between frames is along the viewing direction.
@@ -60,19 +64,19 @@ default_conf = {
     # One thread: with two, COLMAP's mapper gave different models on repeated runs
     # (KITTI 06: ATE 0.0352 vs 0.0425 m); with one, identical results at about the same speed.
     "num_threads": 1,
-    "sequential": sequential_mapping.default_conf,
+    "sequential": sequential.default_conf,
     # a route longer than chunks.length frames is mapped in overlapping chunks, then merged
-    # (drivesfm.chunked_mapping; sequential strategy only)
-    "chunks": chunked_mapping.default_conf,
-    # options of the global strategy (drivesfm.global_mapping); it shares num_threads,
+    # (drivesfm.mapping.chunked; sequential strategy only)
+    "chunks": chunked.default_conf,
+    # options of the global strategy (drivesfm.mapping.global_); it shares num_threads,
     # min_num_matches, min_model_size and refine_intrinsics with the incremental mappers
-    "global_mapper": global_mapping.default_conf,
+    "global_mapper": global_.default_conf,
 }
 rules = {
     "strategy": choice("sequential", "colmap", "global"),
-    "global_mapper": global_mapping.rules,
-    "sequential": sequential_mapping.rules,
-    "chunks": chunked_mapping.rules,
+    "global_mapper": global_.rules,
+    "sequential": sequential.rules,
+    "chunks": chunked.rules,
     "filter_min_tri_angle": number(min=0),
     "tri_min_angle": number(min=0),
     "init_max_forward_motion": number(above=0, max=1),
@@ -99,84 +103,8 @@ rules = {
 def load_conf(conf=None, where: str = "mapper"):
     """The mapper config merged with the defaults and checked (keys, and chunks' length vs overlap)."""
     c = merge(default_conf, conf, where=where, rules=rules)
-    chunked_mapping.check(c.chunks, where=f"{where}.chunks")
+    chunked.check(c.chunks, where=f"{where}.chunks")
     return c
-
-
-def build_database(db_path: Path, image_dir: Path, names: list[str], camera: Camera,
-                   features: dict[str, dict], matches: dict[tuple[str, str], dict],
-                   shared_focal: bool = False) -> dict[str, int]:
-    """Create a COLMAP database; returns image name -> image id.
-
-    ``shared_focal``: a SIMPLE_PINHOLE camera (one focal length, the mean of fx and fy) where
-    fx and fy agree to 0.1 %, so that a mapper refining the focal length keeps square pixels."""
-    import pycolmap
-
-    pycolmap.Database.open(db_path).close()  # creates the schema
-    reader = pycolmap.ImageReaderOptions()
-    if shared_focal and abs(camera.fx - camera.fy) <= 1e-3 * camera.fx:
-        reader.camera_model = "SIMPLE_PINHOLE"
-        reader.camera_params = ",".join(f"{p:.10g}" for p in ((camera.fx + camera.fy) / 2, camera.cx, camera.cy))
-    else:
-        reader.camera_model = "PINHOLE"
-        reader.camera_params = ",".join(f"{p:.10g}" for p in (camera.fx, camera.fy, camera.cx, camera.cy))
-    pycolmap.import_images(db_path, image_dir, pycolmap.CameraMode.SINGLE, names, reader)
-    with pycolmap.Database.open(db_path) as db:
-        ids = {img.name: img.image_id for img in db.read_all_images()}
-        for cam in db.read_all_cameras():
-            cam.has_prior_focal_length = True
-            db.update_camera(cam)
-        for name in names:
-            db.write_keypoints(ids[name], features[name]["keypoints"].astype(np.float32))
-        for (a, b), res in matches.items():
-            m = np.ascontiguousarray(res["matches"], dtype=np.uint32).reshape(-1, 2)
-            if len(m) == 0:
-                continue
-            db.write_matches(ids[a], ids[b], m)
-            geom = pycolmap.TwoViewGeometry()
-            geom.config = pycolmap.TwoViewGeometryConfiguration.CALIBRATED
-            geom.inlier_matches = m
-            db.write_two_view_geometry(ids[a], ids[b], geom)
-    return ids
-
-
-def pipeline_options(conf, seed: int):
-    import pycolmap
-
-    opts = pycolmap.IncrementalPipelineOptions()
-    opts.num_threads = int(conf.num_threads)
-    opts.random_seed = int(seed)
-    opts.min_num_matches = int(conf.min_num_matches)
-    opts.min_model_size = int(conf.min_model_size)
-    opts.multiple_models = bool(conf.multiple_models)
-    opts.max_num_models = int(conf.max_num_models)
-    opts.init_num_trials = int(conf.init_num_trials)
-    opts.extract_colors = False
-    opts.ba_refine_focal_length = bool(conf.refine_intrinsics)
-    opts.ba_refine_principal_point = bool(conf.refine_intrinsics)
-    opts.ba_refine_extra_params = False
-    opts.ba_global_max_num_iterations = int(conf.ba_global_max_num_iterations)
-    opts.ba_global_frames_ratio = float(conf.ba_global_frames_ratio)
-    opts.ba_global_points_ratio = float(conf.ba_global_points_ratio)
-    opts.ba_global_max_refinements = int(conf.ba_global_max_refinements)
-    opts.ba_global_function_tolerance = float(conf.ba_global_function_tolerance)
-    opts.ba_local_max_num_iterations = int(conf.ba_local_max_num_iterations)
-    m = opts.mapper
-    m.init_max_forward_motion = float(conf.init_max_forward_motion)
-    m.init_min_tri_angle = float(conf.init_min_tri_angle)
-    m.init_min_num_inliers = int(conf.init_min_num_inliers)
-    m.abs_pose_min_num_inliers = int(conf.abs_pose_min_num_inliers)
-    m.abs_pose_max_error = float(conf.abs_pose_max_error)
-    m.abs_pose_refine_focal_length = bool(conf.refine_intrinsics)
-    m.abs_pose_refine_extra_params = False
-    m.filter_max_reproj_error = float(conf.filter_max_reproj_error)
-    m.filter_min_tri_angle = float(conf.filter_min_tri_angle)
-    opts.triangulation.min_angle = float(conf.tri_min_angle)
-    m.ba_local_num_images = int(conf.ba_local_num_images)
-    m.num_threads = int(conf.num_threads)
-    m.random_seed = int(seed)
-    opts.triangulation.random_seed = int(seed)
-    return opts
 
 
 def reconstruct(image_dir: Path, names: list[str], camera: Camera, features: dict[str, dict],
@@ -202,12 +130,12 @@ def reconstruct(image_dir: Path, names: list[str], camera: Camera, features: dic
     if conf.strategy == "global":
         pose_counts = None
         if conf.global_mapper.relative_poses == "estimate":
-            pose_counts = global_mapping.write_relative_poses(db_path, camera, features, matches, ids, seed)
-        models, extra = global_mapping.run(db_path, image_dir, names, conf, seed, work_dir,
-                                           known_params=(camera.fx, camera.fy, camera.cx, camera.cy))
+            pose_counts = global_.write_relative_poses(db_path, camera, features, matches, ids, seed)
+        models, extra = global_.run(db_path, image_dir, names, conf, seed, work_dir,
+                                    known_params=(camera.fx, camera.fy, camera.cx, camera.cy))
         if pose_counts is not None:
             extra["global"]["pairs"] = pose_counts
-        if chunked_mapping.uses_chunks(len(names), conf.chunks):
+        if chunked.uses_chunks(len(names), conf.chunks):
             # rotation averaging and global positioning need the whole view graph at once;
             # chunks mapped apart and merged would throw away what makes the mapper global
             log.info("global strategy: %d frames mapped at once; mapper.chunks (length %d) applies to "
@@ -217,16 +145,16 @@ def reconstruct(image_dir: Path, names: list[str], camera: Camera, features: dic
         models = list(pycolmap.incremental_mapping(db_path, image_dir, work_dir / "models",
                                                    pipeline_options(conf, seed)).values())
         extra = {}
-    elif chunked_mapping.uses_chunks(len(names), conf.chunks):
-        models, extra = chunked_mapping.reconstruct_chunked(db_path, [ids[n] for n in names], names,
-                                                            conf, seed, work_dir / "chunks")
+    elif chunked.uses_chunks(len(names), conf.chunks):
+        models, extra = chunked.reconstruct_chunked(db_path, [ids[n] for n in names], names,
+                                                    conf, seed, work_dir / "chunks")
     else:  # sequential, one model over the route
         with pycolmap.Database.open(db_path) as db:
             cache_opts = pycolmap.DatabaseCacheOptions()
             cache_opts.min_num_matches = int(conf.min_num_matches)
             cache = pycolmap.DatabaseCache.create(db, cache_opts)
-        mapper = sequential_mapping.SequentialMapper(cache, [ids[n] for n in names],
-                                                     pipeline_options(conf, seed), conf.sequential)
+        mapper = sequential.SequentialMapper(cache, [ids[n] for n in names],
+                                             pipeline_options(conf, seed), conf.sequential)
         models, extra = mapper.run()
     sizes = sorted((rec.num_reg_images() for rec in models), reverse=True)
     stats = {"strategy": conf.strategy, "num_models": len(models), "model_sizes": sizes,

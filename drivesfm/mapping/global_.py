@@ -1,7 +1,7 @@
 """Global mapping (``mapper.strategy: global``): pycolmap 4's global mapper (GLOMAP inside COLMAP).
 
 It runs on the variant's own COLMAP database (its keypoints, its window or exhaustive
-pairs, its masks, its verified matches; :func:`drivesfm.mapping.build_database`), with
+pairs, its masks, its verified matches; :func:`drivesfm.mapping.colmap.build_database`), with
 the shared PINHOLE camera's known intrinsics as the start (its BA refines the focal
 length by default, ``refine_focal_length``: measured, holding it cost 3x), seeded. The global mapper needs a relative pose per
 image pair for its rotation averaging and its view-graph filter; the matches artifact
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import choice, integer, number
+from ..config import choice, integer, number
 
 log = logging.getLogger(__name__)
 

@@ -5,7 +5,7 @@ bundle adjustment is over the whole model so far), so a long route is split into
 overlapping chunks of at most ``length`` frames (consecutive chunks share at least
 ``overlap`` frames, all chunks of about the same length, :func:`chunk_ranges`):
 
-1. **Chunks**: each is mapped on its own by :class:`~drivesfm.sequential_mapping.SequentialMapper`
+1. **Chunks**: each is mapped on its own by :class:`~drivesfm.mapping.sequential.SequentialMapper`
    from the route's COLMAP database restricted to the chunk's frames (only the matches
    between two frames of the chunk), by :func:`map_chunk`: a pure function of plain,
    picklable inputs (:class:`ChunkTask`: the frame range, the database path, the config)
@@ -39,8 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from . import sequential_mapping
-from .config import choice, integer, number
+from ..config import choice, integer, number
+from . import sequential
+from .colmap import pipeline_options
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +72,7 @@ rules = {
 
 def check(conf, where: str = "mapper.chunks") -> None:
     """The relations between keys that their rules alone cannot check."""
-    from .config import ConfigError
+    from ..config import ConfigError
 
     if conf.length and conf.overlap >= conf.length:
         raise ConfigError(f"{where}.overlap: {conf.overlap} must be below {where}.length = {conf.length}")
@@ -118,8 +119,6 @@ def map_chunk(task: ChunkTask) -> dict:
     import pycolmap
     from omegaconf import OmegaConf
 
-    from .mapping import pipeline_options
-
     conf = OmegaConf.create(task.conf)
     pycolmap.set_random_seed(int(task.seed))
     with pycolmap.Database.open(task.database) as db:
@@ -127,8 +126,8 @@ def map_chunk(task: ChunkTask) -> dict:
         cache_opts.min_num_matches = int(conf.min_num_matches)
         cache_opts.image_names = set(task.names)
         cache = pycolmap.DatabaseCache.create(db, cache_opts)
-    mapper = sequential_mapping.SequentialMapper(cache, task.image_ids, pipeline_options(conf, task.seed),
-                                                 conf.sequential, desc=f"map chunk {task.index}")
+    mapper = sequential.SequentialMapper(cache, task.image_ids, pipeline_options(conf, task.seed),
+                                         conf.sequential, desc=f"map chunk {task.index}")
     models, extra = mapper.run()
     out = {"index": task.index, "range": [task.start, task.stop], "num_models": len(models),
            "model_sizes": [rec.num_reg_images() for rec in models], "model_dir": None,
@@ -264,8 +263,7 @@ def reconstruct_chunked(db_path: Path, image_ids: list[int], names: list[str], c
     import pycolmap
     from omegaconf import OmegaConf
 
-    from .mapping import pipeline_options
-    from .progress import progress
+    from ..progress import progress
 
     c = conf.chunks
     check(c)
