@@ -108,6 +108,9 @@ def run(main: Callable[[DictConfig, list[str]], dict | None], stage: str,
         if isinstance(err, Terminated) or _received:
             print(f"error: {name}: terminated by SIGTERM; its temporary outputs were removed",
                   file=sys.stderr)
+            # an object the signal interrupted half-built (a progress bar) fails in its __del__
+            # at exit: after the one line above that is noise, not a second error
+            sys.unraisablehook = lambda unraisable: None
             raise Terminated(128 + (_received or [signal.SIGTERM])[0]) from None
         if isinstance(err, USER_ERRORS):
             print(f"error: {err}", file=sys.stderr)
