@@ -61,3 +61,27 @@ def test_stages_up_to_mapping_give_the_same_bytes_under_two_blas_kernels_and_thr
     first = run_under("Haswell", tmp_path / "haswell")
     second = run_under("Sandybridge", tmp_path / "sandybridge", threads=1)
     assert first == second
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return set(next((ln.split(":", 1)[1].split() for ln in f if ln.startswith("flags")), []))
+    except OSError:
+        return set()
+
+
+@pytest.mark.skipif(not {"avx2", "fma"} <= _cpu_flags(), reason="the pin needs an AVX2/FMA x86-64 CPU")
+def test_stages_run_with_the_pinned_kernel_unless_one_is_set():
+    """Mapping (pycolmap's static OpenBLAS) and the bundle adjustments (numpy's) round per
+    kernel, so a stage pins Haswell's, the one every AVX2 and AVX-512 CPU runs: numpy reports it."""
+    probe = ("import stages, os, numpy.__config__ as c, threadpoolctl as t; "
+             "print(os.environ['OPENBLAS_CORETYPE'], "
+             "[i.get('architecture') for i in t.threadpool_info() if i.get('internal_api') == 'openblas'])")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}
+    out = subprocess.run([sys.executable, "-c", probe], cwd=REPO, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[0] == "Haswell" and "Haswell" in out.stdout, out.stdout
+    out = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True,
+                         env={**env, "OPENBLAS_CORETYPE": "Sandybridge"})
+    assert out.stdout.split()[0] == "Sandybridge" and "Sandybridge" in out.stdout, out.stdout
