@@ -282,6 +282,8 @@ class _ProcessPool(_InProcess):
             processes = getattr(self.pool, "_processes", None) or {}
             for proc in list(processes.values()):
                 proc.kill()  # not SIGTERM: pycolmap's failure handler would print a stack trace
+            for proc in list(processes.values()):
+                proc.join(timeout=10)  # gone before the caller removes the output they wrote into
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 

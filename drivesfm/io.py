@@ -17,6 +17,7 @@ import re
 import shutil
 import struct
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -58,11 +59,16 @@ def atomic_path(path: str | Path, is_dir: bool = False) -> Iterator[Path]:
         raise
 
 
-def _remove(path: Path) -> None:
-    if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path, ignore_errors=True)
-    elif path.exists() or path.is_symlink():
-        path.unlink()
+def _remove(path: Path, attempts: int = 5) -> None:
+    """Remove a temporary output; a folder that a dying worker still wrote into is tried again."""
+    for attempt in range(attempts):
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+        elif path.exists() or path.is_symlink():
+            path.unlink(missing_ok=True)
+        if not (path.exists() or path.is_symlink()) or attempt == attempts - 1:
+            return
+        time.sleep(0.1)
 
 
 def remove_stale_temporaries(path: str | Path) -> list[Path]:
