@@ -6,8 +6,10 @@ decisions, so ``matches/`` differed between machines. The matcher now multiplies
 descriptor values (exact in float32, :class:`drivesfm.matching.Descriptors`). Here the tiny
 synthetic sequence runs from ``download`` to ``match`` under two forced kernels (both run on
 any AVX2 CPU) and every output is compared byte for byte, through ``refine_keypoints`` (its
-interpolation and block solves avoid BLAS and LAPACK) and ``map``. ``refine_bundle`` onwards
-are not covered: their dense normal equations are BLAS's (docs/architecture.md, Determinism).
+interpolation and block solves avoid BLAS and LAPACK) and ``map``. The 8-frame map is the same
+under both kernels, but on the 150-frame default pycolmap's statically linked OpenBLAS does give
+another Baseline model per kernel: that is why the package pins one (last test).
+``refine_bundle`` onwards are not covered (docs/architecture.md, Determinism).
 """
 from __future__ import annotations
 
