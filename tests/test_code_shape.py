@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from ast_imports import import_base
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "drivesfm"
 MAX_FUNCTION_LINES = 120
@@ -59,11 +61,7 @@ def private_uses(source: str, package: str) -> list[str]:
     found, modules = [], {}
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
-            if node.level:
-                parts = package.split(".")
-                base = ".".join(parts[:len(parts) - (node.level - 1)] + ([node.module] if node.module else []))
-            else:
-                base = node.module or ""
+            base = import_base(node, package)
             if not base.startswith("drivesfm"):
                 continue
             for alias in node.names:

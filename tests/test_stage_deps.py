@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from ast_imports import import_base
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Modules that move data or check configs, not results (their inputs are declared).
@@ -67,11 +69,7 @@ def imported_modules(path: Path, package: str) -> set[str]:
     found = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom):
-            if node.level:
-                parts = package.split(".")
-                base = ".".join(parts[:len(parts) - (node.level - 1)] + ([node.module] if node.module else []))
-            else:
-                base = node.module or ""
+            base = import_base(node, package)
             if base.startswith("drivesfm"):
                 found |= {base} | {f"{base}.{alias.name}" for alias in node.names}
         elif isinstance(node, ast.Import):
