@@ -101,9 +101,9 @@ def run(main: Callable[[DictConfig, list[str]], dict | None], stage: str,
         params = validate_params(load_params())
         for debris in remove_debris(ARTIFACT_ROOTS):
             log.info("removed %s, left by a stage that was killed", debris)
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), timing.cpu_time_s()
         steps = main(params, args)
-        timing.write(name, time.perf_counter() - start, steps)
+        timing.write(name, time.perf_counter() - start, steps, cpu_time_s=timing.cpu_time_s() - cpu)
     except BaseException as err:
         if isinstance(err, Terminated) or _received:
             print(f"error: {name}: terminated by SIGTERM; its temporary outputs were removed",

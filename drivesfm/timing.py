@@ -16,6 +16,7 @@ everything downstream up to date, and the times shown are those recorded when
 """
 from __future__ import annotations
 
+import resource
 from typing import Any
 
 from .artifacts import timing_path
@@ -41,9 +42,19 @@ def split(stats: dict) -> tuple[dict, dict]:
     return kept, times
 
 
-def write(stage: str, wall_time_s: float, steps: dict[str, Any] | None = None) -> None:
-    """``timings/<stage>.json``: the stage's wall time and the library's step times."""
-    write_json(timing_path(stage), {"stage": stage, "wall_time_s": wall_time_s, **(steps or {})})
+def cpu_time_s() -> float:
+    """CPU seconds of this process (all its threads) and of its children reaped so far: a
+    stage's executor pool is joined before the stage returns, so its workers count."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def write(stage: str, wall_time_s: float, steps: dict[str, Any] | None = None,
+          cpu_time_s: float | None = None) -> None:
+    """``timings/<stage>.json``: the stage's wall time, its CPU time (for the core utilisation
+    CPU / (cores x wall) that ``benchmarks/repro_speed.py`` prints) and the library's step times."""
+    cpu = {} if cpu_time_s is None else {"cpu_time_s": cpu_time_s}
+    write_json(timing_path(stage), {"stage": stage, "wall_time_s": wall_time_s, **cpu, **(steps or {})})
 
 
 def stage_times(stages: list[str]) -> dict[str, float | None]:

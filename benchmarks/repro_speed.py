@@ -1,0 +1,204 @@
+"""The whole ``dvc repro`` of one variant, DVC included, beside plain pycolmap in the same invocation.
+
+Usage (from the repository root):
+
+    .venv/bin/python benchmarks/repro_speed.py [--kitti 07:0-159 | --frames 411 [--size 1408 376]]
+        [--variant semantic] [--rev HEAD ...] [--anchors incremental global] [--set KEY=VALUE ...]
+        [--workdir DIR] [--keep] [--json FILE]
+
+For each ``--rev`` (a commit of this repository; several compare code side by side, e.g.
+``--rev 0dfec47 HEAD``) the benchmark clones the repository at that commit into a scratch
+folder, links this checkout's ``.venv``, composes ``params.yaml`` with
+``python -m drivesfm.params`` (the dataset, only ``--variant`` kept in ``variants``, the
+``--set`` overrides) and times ``dvc repro`` as a user runs it: download to report, every
+stage in its own process, DVC's hashing and ``dvc.lock`` writes included. Printed per
+revision: the wall and CPU time of the whole ``dvc repro`` (``os.wait4`` on the DVC
+process: every stage and pool worker it reaped), each stage's wall and CPU time and core
+utilisation CPU / (cores x wall) from ``timings/<stage>.json``, the time outside the stages
+(DVC, interpreter start-up, imports before a stage's clock starts), the variant's ATE and
+registered frames (``metrics/<variant>.json``).
+
+Then, in the same invocation and on the same frames (the first revision's
+``data/sequence``), the anchors of ``benchmarks/colmap_anchor.py``: plain pycolmap's
+incremental mapper at COLMAP's defaults (8192 features, ``first_octave`` -1) and its global
+mapper at this pipeline's extraction (2048 features, ``first_octave`` 0, its fastest
+setting), both with COLMAP's default thread count (all cores) as a user would run them, and
+the ratios anchor time / pipeline time.
+Run it on an otherwise idle machine: the load average is printed before and after each run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from machine import print_machine  # noqa: E402
+
+KITTI_ROOT = REPO / ".." / "shared" / "data" / "kitti_odometry"
+PENET = REPO / ".." / "shared" / "models" / "penet_cityscapes_plain_dynHW.onnx"
+VARIANTS = ("baseline", "temporal", "semantic", "moving")
+
+
+def fmt_load() -> str:
+    return "/".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def dataset_overrides(args) -> list[str]:
+    if args.kitti:
+        seq, _, span = args.kitti.partition(":")
+        first, _, last = span.partition("-")
+        return ["dataset=kitti_odometry", f"dataset.root={args.kitti_root.resolve()}", f"dataset.sequence='{seq}'",
+                f"dataset.first={int(first)}", f"dataset.last={int(last)}",
+                f"segment.onnx.path={args.model.resolve()}"]
+    return ["dataset=synthetic", f"dataset.num_frames={args.frames}", f"+dataset.width={args.size[0]}",
+            f"+dataset.height={args.size[1]}"]
+
+
+def checkout(rev: str, workspace: Path) -> str:
+    """A clone of this repository at ``rev`` in ``workspace``, with this checkout's .venv; its commit."""
+    if workspace.exists():
+        shutil.rmtree(workspace)
+    subprocess.run(["git", "clone", "-q", "--no-checkout", str(REPO), str(workspace)], check=True)
+    subprocess.run(["git", "-C", str(workspace), "checkout", "-q", rev], check=True)
+    (workspace / ".venv").symlink_to(REPO / ".venv")
+    return subprocess.run(["git", "-C", str(workspace), "rev-parse", "--short", "HEAD"], check=True,
+                          capture_output=True, text=True).stdout.strip()
+
+
+def repro(workspace: Path, overrides: list[str]) -> dict:
+    """Compose params.yaml in ``workspace`` and time its ``dvc repro``; the per-stage timings."""
+    venv_bin = REPO / ".venv" / "bin"
+    env = {**os.environ, "PATH": f"{venv_bin}{os.pathsep}{os.environ.get('PATH', '')}",
+           "GLOG_minloglevel": "2", "DRIVESFM_PROGRESS": "0"}
+    subprocess.run([str(venv_bin / "python"), "-m", "drivesfm.params", *overrides], cwd=workspace, env=env,
+                   check=True, stdout=subprocess.DEVNULL)
+    load = os.getloadavg()[0]
+    log = open(workspace / "repro.log", "w")
+    t = time.perf_counter()
+    proc = subprocess.Popen([str(venv_bin / "dvc"), "repro"], cwd=workspace, env=env, stdout=log,
+                            stderr=subprocess.STDOUT)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t
+    log.close()
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"error: dvc repro failed in {workspace} (exit {os.waitstatus_to_exitcode(status)}); "
+                         f"see {workspace / 'repro.log'}")
+    stages = []
+    for path in sorted((workspace / "timings").glob("*.json"), key=lambda p: p.stat().st_mtime):
+        t_ = json.loads(path.read_text())
+        stages.append({"stage": t_["stage"], "wall_s": t_["wall_time_s"], "cpu_s": t_.get("cpu_time_s")})
+    return {"wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime, "stages": stages, "load_before": load,
+            "load_after": os.getloadavg()[0]}
+
+
+def print_repro(label: str, r: dict, cores: int) -> None:
+    m = r["metrics"]
+    n = m["num_frames"]
+    staged = sum(s["wall_s"] for s in r["stages"])
+    print(f"\n{label}: dvc repro {r['wall_s']:.1f} s wall, {r['cpu_s']:.1f} s CPU "
+          f"({r['wall_s'] / n:.3f} s wall per frame; load {r['load_before']:.1f} -> {r['load_after']:.1f}); "
+          f"ATE {m['ate_rmse_m']:.4f} m, registered {m['num_registered']}/{n} in {m['num_models']} model(s)")
+    print("| stage | wall (s) | CPU (s) | cores busy |")
+    print("|---|---|---|---|")
+    for s in r["stages"]:
+        cpu = "" if s["cpu_s"] is None else f"{s['cpu_s']:.1f}"
+        busy = "" if s["cpu_s"] is None else f"{100 * s['cpu_s'] / (cores * max(s['wall_s'], 1e-9)):.0f} %"
+        print(f"| {s['stage']} | {s['wall_s']:.1f} | {cpu} | {busy} |")
+    method = [s for s in r["stages"] if s["stage"] in r["method_stages"]]
+    if method and all(s["cpu_s"] is not None for s in method):
+        w, c = sum(s["wall_s"] for s in method), sum(s["cpu_s"] for s in method)
+        print(f"| **the variant's stages** ({', '.join(s['stage'] for s in method)}) | **{w:.1f}** | **{c:.1f}** | "
+              f"**{100 * c / (cores * w):.0f} %** |")
+    print(f"| outside the stages (DVC, start-up, imports) | {r['wall_s'] - staged:.1f} | | |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    route = parser.add_mutually_exclusive_group()
+    route.add_argument("--kitti", metavar="SEQ:FIRST-LAST", help="KITTI odometry frames, e.g. 07:0-159 (default)")
+    route.add_argument("--frames", type=int, help="the synthetic route with this many frames")
+    parser.add_argument("--size", type=int, nargs=2, default=[1408, 376], metavar=("W", "H"),
+                        help="synthetic frame size (default 1408 376, KITTI-360's camera)")
+    parser.add_argument("--kitti-root", type=Path, default=KITTI_ROOT)
+    parser.add_argument("--model", type=Path, default=PENET, help="segment.onnx.path for KITTI")
+    parser.add_argument("--variant", choices=VARIANTS, default="semantic")
+    parser.add_argument("--rev", nargs="+", default=["HEAD"], help="commits to time, one clone each")
+    parser.add_argument("--anchors", nargs="*", choices=("incremental", "global"), default=["incremental", "global"])
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="Hydra overrides")
+    parser.add_argument("--workdir", type=Path, help="where the clones go (default: a temporary folder)")
+    parser.add_argument("--keep", action="store_true", help="keep the clones")
+    parser.add_argument("--json", type=Path, help="also write the results here")
+    args = parser.parse_args()
+    if args.frames is None and args.kitti is None:
+        args.kitti = "07:0-159"
+
+    from drivesfm import variants as variant_lib
+    from drivesfm.sequence import Sequence
+
+    cores = len(os.sched_getaffinity(0))
+    print_machine()
+    overrides = dataset_overrides(args) + [f"~variants.{v}" for v in VARIANTS if v != args.variant] + args.set
+    print(f"route: {args.kitti or f'synthetic {args.frames} frames {args.size[0]}x{args.size[1]}'}; variant "
+          f"{args.variant}; overrides: {' '.join(overrides)}; load {fmt_load()}", flush=True)
+    tmp = None
+    if args.workdir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="repro-speed-")
+        args.workdir = Path(tmp.name)
+    results: dict = {"machine": None, "revisions": [], "anchors": {}}
+    try:
+        for i, rev in enumerate(args.rev):
+            ws = args.workdir / f"rev{i}"
+            commit = checkout(rev, ws)
+            print(f"{rev} ({commit}): dvc repro in {ws} (load {fmt_load()})", flush=True)
+            r = repro(ws, overrides)
+            r["metrics"] = json.loads((ws / "metrics" / f"{args.variant}.json").read_text())
+            params = yaml.safe_load((ws / "params.yaml").read_text())
+            r["method_stages"] = variant_lib.method_stages(args.variant, params["variants"][args.variant])
+            r.update(rev=rev, commit=commit)
+            print_repro(f"{rev} ({commit})", r, cores)
+            results["revisions"].append(r)
+        sequence = Sequence.load(args.workdir / "rev0" / "data" / "sequence")
+        from colmap_anchor import run_anchor
+
+        settings = {"incremental": (8192, -1), "global": (2048, 0)}
+        for mapper in args.anchors:
+            features, octave = settings[mapper]
+            print(f"\nplain pycolmap {mapper} ({features} features, first_octave {octave}, all cores; load "
+                  f"{fmt_load()})", flush=True)
+            t = time.perf_counter()
+            a = run_anchor(sequence, max_features=features, first_octave=octave, num_threads=-1, mappers=(mapper,))
+            a["wall_s"] = time.perf_counter() - t
+            results["anchors"][mapper] = a
+            print(f"  {a['wall_s']:.1f} s wall ({', '.join(f'{k} {v:.1f} s' for k, v in a['times_s'].items())}); "
+                  f"ATE {a['ate_rmse_m']:.4f} m, registered {a['num_registered']}/{a['num_frames']} in "
+                  f"{a['num_models']} model(s)", flush=True)
+    finally:
+        if tmp is not None and not args.keep:
+            tmp.cleanup()
+    print("\n| run | wall (s) | wall per frame (s) | ATE (m) | registered | "
+          + " | ".join(f"{m} anchor / run" for m in results["anchors"]) + " |")
+    print("|---|---|---|---|---|" + "---|" * len(results["anchors"]))
+    rows = [(f"dvc repro {r['rev']} ({r['commit']})", r["wall_s"], r["metrics"]) for r in results["revisions"]]
+    rows += [(f"pycolmap {m}", a["wall_s"], a) for m, a in results["anchors"].items()]
+    for label, wall, m in rows:
+        ratios = " | ".join(f"{a['wall_s'] / wall:.2f}" for a in results["anchors"].values())
+        print(f"| {label} | {wall:.1f} | {wall / m['num_frames']:.3f} | {m['ate_rmse_m']:.4f} | "
+              f"{m['num_registered']}/{m['num_frames']} | {ratios} |")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
