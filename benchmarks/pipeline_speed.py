@@ -3,7 +3,7 @@
 Usage (from the repository root):
 
     .venv/bin/python benchmarks/pipeline_speed.py [--frames 100 200 411 1000] [--size 1408 376]
-        [--segment labels|onnx] [--kitti 07:0-159] [--kitti-only] [--anchor] [--workdir DIR] [--keep]
+        [--segment labels|onnx] [--kitti 07:0-159] [--anchor] [--workdir DIR] [--keep]
         [--set KEY=VALUE ...] [--json FILE]
 
 Each route is one workspace (a scratch folder with its own ``params.yaml``, composed from
@@ -30,7 +30,7 @@ Routes:
   extends it for more frames) rendered at ``--size`` (default 1408x376, KITTI-360's camera),
   segmented with its ground-truth labels (``--segment labels``, the synthetic default) or
   with the network of ``conf/segment/penet.yaml`` (``--segment onnx``);
-- ``--kitti SEQ:FIRST-LAST``: KITTI odometry frames from ``--kitti-root`` (default
+- ``--kitti SEQ:FIRST-LAST``: KITTI odometry frames (``--frames`` with no length: KITTI only) from ``--kitti-root`` (default
   ``../shared/data/kitti_odometry``), ``conf/dataset/kitti_odometry.yaml`` (segmented with
   P-ENet, the dataset's preset).
 
@@ -48,7 +48,6 @@ import importlib
 import json
 import math
 import os
-import resource
 import shutil
 import subprocess
 import sys
@@ -61,6 +60,8 @@ sys.path.insert(0, str(REPO))
 
 from machine import print_machine  # noqa: E402
 
+from drivesfm.timing import cpu_time_s as tree_cpu_s  # noqa: E402
+
 VARIANT = "semantic"
 KITTI_ROOT = REPO / ".." / "shared" / "data" / "kitti_odometry"
 PENET = REPO / ".." / "shared" / "models" / "penet_cityscapes_plain_dynHW.onnx"
@@ -69,43 +70,6 @@ STAGES = [("download", False), ("segment_model", False), ("segment", True), ("ex
           ("pair", True), ("match", True), ("refine_keypoints", True), ("map", True),
           ("refine_bundle", True), ("road", False), ("evaluate", False)]
 PER_VARIANT = {"pair", "match", "refine_keypoints", "map", "refine_bundle", "road", "evaluate"}
-
-
-# --------------------------------------------------------------------------- CPU of a process tree
-_TICK = os.sysconf("SC_CLK_TCK")
-
-
-def _proc_stats() -> dict[int, tuple[int, float]]:
-    """pid -> (parent pid, utime + stime + cutime + cstime in seconds) of every process."""
-    out = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            text = Path(f"/proc/{entry}/stat").read_text()
-        except OSError:
-            continue
-        fields = text[text.rfind(")") + 2:].split()
-        # after the name: state ppid ... utime(14) stime(15) cutime(16) cstime(17) in stat(5)'s numbering
-        out[int(entry)] = (int(fields[1]), sum(int(v) for v in fields[11:15]) / _TICK)
-    return out
-
-
-def tree_cpu_s() -> float:
-    """CPU seconds used so far by this process, its reaped children and every live descendant
-    (with what they reaped): a pool's worker processes count, whoever reaps them."""
-    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    total = me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
-    stats = _proc_stats()
-    children: dict[int, list[int]] = {}
-    for pid, (ppid, _) in stats.items():
-        children.setdefault(ppid, []).append(pid)
-    todo = list(children.get(os.getpid(), []))
-    while todo:
-        pid = todo.pop()
-        total += stats[pid][1]
-        todo.extend(children.get(pid, []))
-    return total
 
 
 # --------------------------------------------------------------------------- one route, in its subprocess

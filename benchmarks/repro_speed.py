@@ -41,6 +41,7 @@ from pathlib import Path
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
+os.environ.setdefault("GLOG_minloglevel", "2")  # COLMAP's per-image log lines, before pycolmap loads
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
@@ -86,6 +87,7 @@ def repro(workspace: Path, overrides: list[str]) -> dict:
                    check=True, stdout=subprocess.DEVNULL)
     load = os.getloadavg()[0]
     log = open(workspace / "repro.log", "w")
+    started = time.time()
     t = time.perf_counter()
     proc = subprocess.Popen([str(venv_bin / "dvc"), "repro"], cwd=workspace, env=env, stdout=log,
                             stderr=subprocess.STDOUT)
@@ -96,7 +98,8 @@ def repro(workspace: Path, overrides: list[str]) -> dict:
         raise SystemExit(f"error: dvc repro failed in {workspace} (exit {os.waitstatus_to_exitcode(status)}); "
                          f"see {workspace / 'repro.log'}")
     stages = []
-    for path in sorted((workspace / "timings").glob("*.json"), key=lambda p: p.stat().st_mtime):
+    fresh = [p for p in (workspace / "timings").glob("*.json") if p.stat().st_mtime >= started]
+    for path in sorted(fresh, key=lambda p: p.stat().st_mtime):  # the stages this run ran, in order
         t_ = json.loads(path.read_text())
         stages.append({"stage": t_["stage"], "wall_s": t_["wall_time_s"], "cpu_s": t_.get("cpu_time_s")})
     return {"wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime, "stages": stages, "load_before": load,

@@ -16,7 +16,9 @@ everything downstream up to date, and the times shown are those recorded when
 """
 from __future__ import annotations
 
+import os
 import resource
+from pathlib import Path
 from typing import Any
 
 from .artifacts import timing_path
@@ -42,11 +44,41 @@ def split(stats: dict) -> tuple[dict, dict]:
     return kept, times
 
 
+def _proc_stats() -> dict[int, tuple[int, float]]:
+    """pid -> (parent pid, utime + stime + cutime + cstime in seconds) of every process (Linux)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            text = Path(f"/proc/{entry}/stat").read_text()
+        except OSError:
+            continue
+        fields = text[text.rfind(")") + 2:].split()
+        # after the name: state ppid ... utime(14) stime(15) cutime(16) cstime(17) in stat(5)'s numbering
+        out[int(entry)] = (int(fields[1]), sum(int(v) for v in fields[11:15]) / tick)
+    return out
+
+
 def cpu_time_s() -> float:
-    """CPU seconds of this process (all its threads) and of its children reaped so far: a
-    stage's executor pool is joined before the stage returns, so its workers count."""
+    """CPU seconds used so far by this process (all its threads), its reaped children and every
+    live descendant with what it reaped. The executor's pool workers are children of a
+    forkserver that outlives them, so they count through the forkserver, not through us."""
     me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+    total = me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+    if not os.path.isdir("/proc"):
+        return total
+    stats = _proc_stats()
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, _) in stats.items():
+        children.setdefault(ppid, []).append(pid)
+    todo = list(children.get(os.getpid(), []))
+    while todo:
+        pid = todo.pop()
+        total += stats[pid][1]
+        todo.extend(children.get(pid, []))
+    return total
 
 
 def write(stage: str, wall_time_s: float, steps: dict[str, Any] | None = None,

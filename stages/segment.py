@@ -42,7 +42,7 @@ def main(params, args):
     with atomic_path(artifacts.MASKS, is_dir=True) as tmp, executor.start(params.executor) as ex:
         (tmp / "labels").mkdir()
         labeller = executor.Setup(segmentation.Labeller, to_dict(conf), str(sequence.labels_dir),
-                                  segmentation.calibration_images(conf, sequence))
+                                  segmentation.prepare_network(conf, sequence))
         backend = ex.call(segmentation.describe, labeller)  # checks the model before any frame
         if conf.backend == "onnx":  # the record's origin, not this machine's cache path
             backend.update(path=found.origin.get("url") or found.origin.get("path"),

@@ -431,6 +431,24 @@ def test_onnxruntime_quantisation_keeps_clear_labels(tmp_path, mode):
             OnnxSegmenter(conf(path, quantize="static"))
 
 
+def test_a_prepared_graph_labels_as_its_calibrated_segmenter(tmp_path):
+    """The graph one segmenter rewrote and calibrated (the segment stage's process) runs in
+    another (a worker) without calibration frames: the same graph bytes, labels and description."""
+    path = colour_model(tmp_path / "c.onnx")
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (8, 12, 3), dtype=np.uint8) for _ in range(3)]
+    c = conf(path, quantize="static", fake_quant="strip", sink_upsampling=True)
+    calibrated = OnnxSegmenter(c, probability_of=[13], calibration=frames)
+    prepared = calibrated.prepared()
+    worker = OnnxSegmenter(c, probability_of=[13], prepared=prepared)  # no calibration frames
+    assert worker.prepared().model == prepared.model
+    for img in frames:
+        (la, pa), (lb, pb) = calibrated.segment(img), worker.segment(img)
+        np.testing.assert_array_equal(la, lb)
+        np.testing.assert_array_equal(pa, pb)
+    assert worker.describe() == calibrated.describe()
+
+
 def test_speed_options_are_validated(tmp_path):
     path = logits_model(tmp_path / "l.onnx", channels=19)
     for key, value in [("graph_optimization", "max"), ("fake_quant", "drop"), ("quantize", "int4"),

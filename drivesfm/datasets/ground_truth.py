@@ -16,7 +16,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..config import choice, integer, number, optional, string
 from ..io import InputError
@@ -67,6 +66,8 @@ def read_tum_poses(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if len(bad):
         raise InputError(f"{path}:{lines[bad[0]][0]}: quaternion qx qy qz qw is not of unit length")
     T = np.tile(np.eye(4), (len(rows), 1, 1))
+    from scipy.spatial.transform import Rotation  # here: every stage validates params through this module
+
     T[:, :3, :3] = Rotation.from_quat(quat).as_matrix()
     T[:, :3, 3] = rows[:, 1:4]
     return rows[:, 0], T

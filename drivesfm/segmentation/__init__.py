@@ -14,7 +14,8 @@ is at least ``threshold``. :mod:`.temporal` then optionally keeps only what the
 neighbour frames confirm, and the mask is dilated by ``dilation`` pixels.
 
 The ``segment`` stage labels chunks of frames with the executor
-(:mod:`drivesfm.executor`; each worker holds one :class:`Labeller`, one ONNX session),
+(:mod:`drivesfm.executor`; each worker holds one :class:`Labeller`, one ONNX session of
+the graph :func:`prepare_network` rewrote and calibrated once in the stage's process),
 then runs the temporal filter and the dilation over the frames in order
 (:func:`finish_masks`).
 """
@@ -92,10 +93,12 @@ def network_needed(conf, variants) -> tuple[bool, str]:
 class FrameSegmenter:
     """``seg(name) -> (trainId labels, undilated dynamic mask)`` for the configured backend."""
 
-    def __init__(self, conf, sequence: Sequence | None, calibration: list[np.ndarray] | None = None):
+    def __init__(self, conf, sequence: Sequence | None, calibration: list[np.ndarray] | None = None,
+                 prepared: onnx_model.PreparedGraph | None = None):
         """``sequence``: where frames (and labels) are read by name; ``calibration``: images for
         ``onnx.quantize: static`` (default: ``onnx.calibration_frames`` frames spread over the
-        sequence)."""
+        sequence); ``prepared``: the graph another segmenter of this config prepared
+        (:func:`prepare_network`), which needs no calibration."""
         self.conf = load_conf(conf)
         self.sequence = sequence
         c = self.conf
@@ -108,13 +111,13 @@ class FrameSegmenter:
             self._describe = {"backend": "labels", "source": str(sequence.labels_dir)}
         elif c.backend == "onnx":
             onnx_conf = merge(onnx_model.default_conf, c.onnx, where="segment.onnx", rules=onnx_model.rules)
-            if (calibration is None and sequence is not None and onnx_conf.quantize == "static"
-                    and isinstance(onnx_conf.calibration_frames, int)):
+            if (calibration is None and prepared is None and sequence is not None
+                    and onnx_conf.quantize == "static" and isinstance(onnx_conf.calibration_frames, int)):
                 calibration = [self.image(n) for n in
                                _spread(sequence.names, onnx_conf.calibration_frames)]
             self.network = onnx_model.OnnxSegmenter(  # validates the model before any frame
                 onnx_conf, probability_of=self.dynamic_ids if c.threshold is not None else None,
-                calibration=calibration)
+                calibration=calibration, prepared=prepared)
             self._describe = {"backend": "onnx", **self.network.describe()}
             if sequence is not None:
                 self._describe["images"] = str(sequence.seg_images_dir if sequence.has_seg_images
@@ -183,19 +186,16 @@ def read_frame(conf, path: str | Path) -> ImageFile:
     return ImageFile.read(path, "label" if load_conf(conf).backend == "labels" else "image")
 
 
-def calibration_images(conf, sequence: Sequence) -> list[np.ndarray] | None:
-    """The frames ``onnx.quantize: static`` calibrates on (spread over the sequence), else None.
+def prepare_network(conf, sequence: Sequence) -> onnx_model.PreparedGraph | None:
+    """The onnx backend's graph, rewritten, calibrated on the sequence (``onnx.quantize:
+    static``: ``onnx.calibration_frames`` frames spread over it) and quantised, in this
+    process; None for the labels backend.
 
-    Computed once by the stage and handed to every worker, so that each worker's
-    quantised model is the same."""
-    conf = load_conf(conf)
-    if conf.backend != "onnx":
+    Built once by the stage and handed to every worker (:class:`Labeller`): the workers run
+    the same graph and skip calibration and quantisation, about 6 s of CPU each."""
+    if load_conf(conf).backend != "onnx":
         return None
-    onnx_conf = merge(onnx_model.default_conf, conf.onnx, where="segment.onnx", rules=onnx_model.rules)
-    if onnx_conf.quantize != "static" or not isinstance(onnx_conf.calibration_frames, int):
-        return None
-    return [read_image(sequence.seg_image_path(n), grayscale=False)
-            for n in _spread(sequence.names, onnx_conf.calibration_frames)]
+    return FrameSegmenter(conf, sequence).network.prepared()
 
 
 class Labeller:
@@ -204,11 +204,11 @@ class Labeller:
     The executor's worker state: ``labels`` decodes the dataset's label PNG; ``onnx``
     runs the network (:class:`FrameSegmenter`: threshold, quantisation) on the image,
     checked when the labeller is built, before any frame. ``source`` names the labels
-    folder in :meth:`describe`; ``threads``: onnxruntime threads inside a worker
-    (default: ``onnx.num_threads``).
+    folder in :meth:`describe`; ``prepared``: the graph :func:`prepare_network` built;
+    ``threads``: onnxruntime threads inside a worker (default: ``onnx.num_threads``).
     """
 
-    def __init__(self, conf, source: str = "", calibration: list[np.ndarray] | None = None,
+    def __init__(self, conf, source: str = "", prepared: onnx_model.PreparedGraph | None = None,
                  threads: int | None = None):
         self.conf = load_conf(conf)
         self.source = source
@@ -218,7 +218,7 @@ class Labeller:
             c = to_dict(self.conf)
             if threads is not None:
                 c["onnx"] = {**c["onnx"], "num_threads": threads}
-            self.segmenter = FrameSegmenter(c, None, calibration=calibration)
+            self.segmenter = FrameSegmenter(c, None, prepared=prepared)
 
     def describe(self) -> dict:
         """The backend, for the masks' summary (the configured threads, not a worker's)."""

@@ -18,6 +18,7 @@ threads, input size) are configuration keys; :mod:`.graph` has the rewrites. See
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -88,16 +89,30 @@ def _nearest_multiple(x: float, n: int) -> int:
     return max(n, int(x / n + 0.5) * n)  # halves round up
 
 
+@dataclass(frozen=True)
+class PreparedGraph:
+    """The graph a segmenter runs, after its rewrites, quantisation and fused heads: built (and
+    calibrated) once by :meth:`OnnxSegmenter.prepared` and handed to the other processes that
+    label frames, which then skip the ~6 s of CPU that calibration and quantisation cost each."""
+
+    model: bytes                     # the serialised ModelProto
+    stripped: int                    # fake-quantisation chains stripped (for describe)
+    rewrites: dict = field(default_factory=dict)
+    fused: bool = False
+
+
 class OnnxSegmenter:
     """Cityscapes segmentation network in an ONNX file; ``seg(image)`` -> uint8 trainId map."""
 
     default_conf = default_conf
 
     def __init__(self, conf: Mapping[str, Any] | None = None, probability_of=None,
-                 calibration: list[np.ndarray] | None = None):
+                 calibration: list[np.ndarray] | None = None, prepared: PreparedGraph | None = None):
         """``probability_of``: trainIds whose softmax probabilities are summed into the
         second result of :meth:`segment` (None: labels only). ``calibration``: images
-        (as given to ``__call__``) that calibrate ``quantize: static``."""
+        (as given to ``__call__``) that calibrate ``quantize: static``. ``prepared``: the
+        graph another segmenter of the same ``conf`` prepared (:meth:`prepared`); the file is
+        still checked and inspected, the rewrites and the calibration are not redone."""
         self.conf = merge(default_conf, conf, where="segment.onnx", rules=rules)
         c = self.conf
         self._expected_sha256 = c.sha256
@@ -120,21 +135,12 @@ class OnnxSegmenter:
             raise InputError(f"{self.path}: cannot load ONNX model ({type(err).__name__}: {err})") from None
         self._inspect(model)
         self._prob_channels = self._probability_channels(probability_of)
-        self.stripped = 0
-        if c.fake_quant == "strip":
-            model, self.stripped = graph.strip_fake_quant(model)
-        self.rewrites = {}
-        if c.sink_upsampling:
-            model, moved, removed = graph.sink_upsampling(model)
-            self.rewrites.update(upsampling_moved_past=moved, output_upsampling_removed=removed)
-        if c.conv_transpose_as_conv:
-            model, self.rewrites["conv_transpose_as_conv"] = graph.conv_transpose_as_conv(model)
-        if c.quantize is not None:
-            model = self._quantize(model, calibration)
-        self._fused = False
-        if c.output == "logits" and c.fuse_argmax:
-            model = self._fuse_heads(model)
-            self._fused = True
+        if prepared is None:
+            model = self._prepare(model, calibration)
+        else:
+            model = onnx.load_from_string(prepared.model)
+            self.stripped, self.rewrites, self._fused = prepared.stripped, dict(prepared.rewrites), prepared.fused
+        self._graph = PreparedGraph(model.SerializeToString(), self.stripped, dict(self.rewrites), self._fused)
         self.session = self._make_session(model)
         if self._needs_probe:
             self._probe()
@@ -321,6 +327,30 @@ class OnnxSegmenter:
         else:  # label ids whose trainId is wanted
             channels = np.nonzero(np.isin(LABEL_ID_TO_TRAIN_ID[:34], wanted))[0]
         return channels[channels < self.num_classes].astype(np.int64)
+
+    def _prepare(self, model, calibration):
+        """The configured rewrites, quantisation and fused heads, in that order."""
+        c = self.conf
+        self.stripped = 0
+        if c.fake_quant == "strip":
+            model, self.stripped = graph.strip_fake_quant(model)
+        self.rewrites = {}
+        if c.sink_upsampling:
+            model, moved, removed = graph.sink_upsampling(model)
+            self.rewrites.update(upsampling_moved_past=moved, output_upsampling_removed=removed)
+        if c.conv_transpose_as_conv:
+            model, self.rewrites["conv_transpose_as_conv"] = graph.conv_transpose_as_conv(model)
+        if c.quantize is not None:
+            model = self._quantize(model, calibration)
+        self._fused = False
+        if c.output == "logits" and c.fuse_argmax:
+            model = self._fuse_heads(model)
+            self._fused = True
+        return model
+
+    def prepared(self) -> PreparedGraph:
+        """The graph this segmenter runs, for another one of the same config (``prepared=``)."""
+        return self._graph
 
     def _quantize(self, model, calibration):
         c = self.conf
