@@ -115,6 +115,22 @@ def test_chunked_mapping_is_deterministic(long_street):
         np.testing.assert_array_equal(a[name], b[name])
 
 
+def test_chunks_mapped_on_a_pool_give_the_model_mapped_in_process(long_street):
+    """Two worker processes map the chunks side by side: the same poses to the bit, the same stats."""
+    from drivesfm import executor
+
+    image_dir, names, poses, feats, matches = first(long_street, 70)
+    ref = mapping.reconstruct(image_dir, names, CAMERA, feats, matches, {"chunks": CHUNKS})
+    with executor.start({"workers": 2, "chunk_size": 1}) as ex:
+        pooled = mapping.reconstruct(image_dir, names, CAMERA, feats, matches, {"chunks": CHUNKS}, executor=ex)
+        assert not ex.in_process
+    assert pooled[1]["num_chunks"] == 2 and pooled[1] == ref[1]
+    a, b = camera_poses(ref[0]), camera_poses(pooled[0])
+    assert len(a) == 70 and a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name])
+
+
 def test_a_chunk_that_cannot_be_aligned_starts_a_new_model(long_street):
     """No match across frames 34|35, inside the overlap (30-39) of the two chunks: the second
     chunk's model shares no frame with the first's. The merge reports it and keeps both."""

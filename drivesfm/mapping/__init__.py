@@ -109,16 +109,17 @@ def load_conf(conf=None, where: str = "mapper"):
 
 def reconstruct(image_dir: Path, names: list[str], camera: Camera, features: dict[str, dict],
                 matches: dict[tuple[str, str], dict], conf=None, seed: int = 0,
-                work_dir: Path | None = None):
+                work_dir: Path | None = None, executor=None):
     """Run incremental mapping; returns (largest pycolmap.Reconstruction or None, stats dict).
 
     The COLMAP database and the mapper's models go to ``work_dir`` (created; the caller
-    removes it), or to a temporary directory removed on return.
+    removes it), or to a temporary directory removed on return. ``executor`` (a local pool)
+    maps the chunks of a long route side by side (:mod:`.chunked`); it changes no result.
     """
     conf = load_conf(conf)
     if work_dir is None:
         with tempfile.TemporaryDirectory(prefix="drivesfm-map-") as tmp:
-            return reconstruct(image_dir, names, camera, features, matches, conf, seed, Path(tmp))
+            return reconstruct(image_dir, names, camera, features, matches, conf, seed, Path(tmp), executor)
     import pycolmap
 
     pycolmap.set_random_seed(int(seed))
@@ -147,7 +148,7 @@ def reconstruct(image_dir: Path, names: list[str], camera: Camera, features: dic
         extra = {}
     elif chunked.uses_chunks(len(names), conf.chunks):
         models, extra = chunked.reconstruct_chunked(db_path, [ids[n] for n in names], names,
-                                                    conf, seed, work_dir / "chunks")
+                                                    conf, seed, work_dir / "chunks", executor)
     else:  # sequential, one model over the route
         with pycolmap.Database.open(db_path) as db:
             cache_opts = pycolmap.DatabaseCacheOptions()

@@ -257,13 +257,26 @@ def add_chunk(mapper, merged, rec) -> dict:
     return {"added_frames": added, "added_points": points}
 
 
+def map_chunks(_state, tasks: list[ChunkTask]) -> list[dict]:
+    """:func:`map_chunk` of each task: an executor task (:meth:`drivesfm.executor.Executor.imap`)."""
+    out = []
+    for task in tasks:
+        t = time.perf_counter()
+        out.append({**map_chunk(task), "time_s": time.perf_counter() - t})
+    return out
+
+
 def reconstruct_chunked(db_path: Path, image_ids: list[int], names: list[str], conf, seed: int,
-                        work_dir: Path) -> tuple[list, dict]:
-    """Map a route in chunks (``conf``: the mapper config, merged): models largest first, stats."""
+                        work_dir: Path, executor=None) -> tuple[list, dict]:
+    """Map a route in chunks (``conf``: the mapper config, merged): models largest first, stats.
+
+    The chunks are mapped as tasks of ``executor`` (a local pool: one chunk per worker process
+    at a time, each on one COLMAP thread; default: one after the other in this process). Each
+    chunk is a pure function of its task, so where it runs changes no byte of the result."""
     import pycolmap
     from omegaconf import OmegaConf
 
-    from ..progress import progress
+    from .. import executor as executors
 
     c = conf.chunks
     check(c)
@@ -272,11 +285,11 @@ def reconstruct_chunked(db_path: Path, image_ids: list[int], names: list[str], c
     tasks = [ChunkTask(k, s, e, str(db_path), image_ids[s:e], names[s:e], plain, int(seed),
                        str(Path(work_dir) / f"chunk_{k:03d}")) for k, (s, e) in enumerate(ranges)]
     results = []
-    for task in progress(tasks, desc="map chunks", unit="chunk"):
-        t = time.perf_counter()
-        results.append(map_chunk(task))
+    for task, res in zip(tasks, (executor or executors.in_process()).imap(
+            map_chunks, tasks, desc="map chunks", unit="chunk")):
         log.info("chunk %d [%d, %d): %d frames registered in %.1f s", task.index, task.start, task.stop,
-                 results[-1]["num_registered"], time.perf_counter() - t)
+                 res["num_registered"], res.pop("time_s"))
+        results.append(res)
     t = time.perf_counter()
 
     options = pipeline_options(conf, seed)
