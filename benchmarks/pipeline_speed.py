@@ -16,8 +16,8 @@ functions ``dvc repro`` runs (``stages/<stage>.py``'s ``main`` under
 (these are the variant's time, :func:`drivesfm.variants.method_stages`, as in the
 report), then ``road`` and ``evaluate`` (after the final model; printed apart).
 Per stage: wall time, CPU time of the whole process tree (the stage's process, its
-executor's worker processes, onnxruntime's and COLMAP's threads), seconds per frame and the
-load average. Per route: the total, the peak memory (max RSS of the largest process of the
+executor's worker processes, onnxruntime's and COLMAP's threads), the core utilisation
+CPU / (cores x wall), seconds per frame and the load average. Per route: the total, the peak memory (max RSS of the largest process of the
 route's process tree, from ``os.wait4`` as in ``benchmarks/chunked_mapping.py``) and the
 ATE of the final model (``metrics/semantic.json``, :mod:`drivesfm.evaluation`: Sim(3), over the
 registered frames), with the registered frames, so that a speed-up is never bought with
@@ -158,15 +158,17 @@ def print_route(r: dict) -> None:
     print(f"\n{r['label']}: {n} frames, registered {r['num_registered']}/{n} in {r['num_models']} model(s), "
           f"{r['num_pairs']} pairs; ATE {r['ate_rmse_m']:.4f} m (before BA {r['ate_rmse_m_before_ba']:.4f} m); "
           f"peak RSS {r['max_rss_mib']:.0f} MiB; subprocess {r['process_s']:.0f} s wall")
-    print("| stage | wall (s) | CPU (s) | wall per frame (s) | CPU per frame (s) | load |")
-    print("|---|---|---|---|---|---|")
+    cores = len(os.sched_getaffinity(0))
+    print("| stage | wall (s) | CPU (s) | cores busy | wall per frame (s) | CPU per frame (s) | load |")
+    print("|---|---|---|---|---|---|---|")
     for s in r["stages"]:
         name = s["stage"] if s["counted"] else f"({s['stage']})"
-        print(f"| {name} | {s['wall_s']:.1f} | {s['cpu_s']:.1f} | {s['wall_s'] / n:.3f} | {s['cpu_s'] / n:.3f} | "
-              f"{s['load']:.1f} |")
+        busy = 100 * s["cpu_s"] / (cores * max(s["wall_s"], 1e-9))
+        print(f"| {name} | {s['wall_s']:.1f} | {s['cpu_s']:.1f} | {busy:.0f} % | {s['wall_s'] / n:.3f} | "
+              f"{s['cpu_s'] / n:.3f} | {s['load']:.1f} |")
     wall, cpu = totals(r)
-    print(f"| **total** (segment .. refine_bundle) | **{wall:.1f}** | **{cpu:.1f}** | **{wall / n:.3f}** | "
-          f"**{cpu / n:.3f}** | |")
+    print(f"| **total** (segment .. refine_bundle) | **{wall:.1f}** | **{cpu:.1f}** | "
+          f"**{100 * cpu / (cores * wall):.0f} %** | **{wall / n:.3f}** | **{cpu / n:.3f}** | |")
     if "anchor" in r:
         a = r["anchor"]
         steps = ", ".join(f"{k} {v:.1f} s" for k, v in a["times_s"].items())

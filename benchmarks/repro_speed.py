@@ -2,9 +2,12 @@
 
 Usage (from the repository root):
 
-    .venv/bin/python benchmarks/repro_speed.py [--kitti 07:0-159 | --frames 411 [--size 1408 376]]
-        [--variant semantic] [--rev HEAD ...] [--anchors incremental global] [--set KEY=VALUE ...]
+    .venv/bin/python benchmarks/repro_speed.py [--kitti 07:0-159 | --frames 411 [--size 1408 376] | --default]
+        [--variant semantic | all] [--rev HEAD ...] [--anchors [incremental] [global]] [--set KEY=VALUE ...]
         [--workdir DIR] [--keep] [--json FILE]
+
+``--default`` is ``make repro``'s run: the embedded default dataset and every variant, with no
+override (``--variant`` and the dataset options are then ignored).
 
 For each ``--rev`` (a commit of this repository; several compare code side by side, e.g.
 ``--rev 0dfec47 HEAD``) the benchmark clones the repository at that commit into a scratch
@@ -57,6 +60,8 @@ def fmt_load() -> str:
 
 
 def dataset_overrides(args) -> list[str]:
+    if args.default:
+        return []
     if args.kitti:
         seq, _, span = args.kitti.partition(":")
         first, _, last = span.partition("-")
@@ -132,11 +137,13 @@ def main() -> None:
     route = parser.add_mutually_exclusive_group()
     route.add_argument("--kitti", metavar="SEQ:FIRST-LAST", help="KITTI odometry frames, e.g. 07:0-159 (default)")
     route.add_argument("--frames", type=int, help="the synthetic route with this many frames")
+    route.add_argument("--default", action="store_true", help="make repro's run: the default dataset, every variant")
     parser.add_argument("--size", type=int, nargs=2, default=[1408, 376], metavar=("W", "H"),
                         help="synthetic frame size (default 1408 376, KITTI-360's camera)")
     parser.add_argument("--kitti-root", type=Path, default=KITTI_ROOT)
     parser.add_argument("--model", type=Path, default=PENET, help="segment.onnx.path for KITTI")
-    parser.add_argument("--variant", choices=VARIANTS, default="semantic")
+    parser.add_argument("--variant", choices=(*VARIANTS, "all"), default="semantic",
+                        help="the variant kept in params.yaml (all: every variant; its table shows the first)")
     parser.add_argument("--rev", nargs="+", default=["HEAD"], help="commits to time, one clone each")
     parser.add_argument("--anchors", nargs="*", choices=("incremental", "global"), default=["incremental", "global"])
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="Hydra overrides")
@@ -144,17 +151,22 @@ def main() -> None:
     parser.add_argument("--keep", action="store_true", help="keep the clones")
     parser.add_argument("--json", type=Path, help="also write the results here")
     args = parser.parse_args()
-    if args.frames is None and args.kitti is None:
+    if args.frames is None and args.kitti is None and not args.default:
         args.kitti = "07:0-159"
+    if args.default:
+        args.variant = "all"
 
     from drivesfm import variants as variant_lib
     from drivesfm.sequence import Sequence
 
     cores = len(os.sched_getaffinity(0))
     print_machine()
-    overrides = dataset_overrides(args) + [f"~variants.{v}" for v in VARIANTS if v != args.variant] + args.set
-    print(f"route: {args.kitti or f'synthetic {args.frames} frames {args.size[0]}x{args.size[1]}'}; variant "
-          f"{args.variant}; overrides: {' '.join(overrides)}; load {fmt_load()}", flush=True)
+    removed = [] if args.variant == "all" else [f"~variants.{v}" for v in VARIANTS if v != args.variant]
+    overrides = dataset_overrides(args) + removed + args.set
+    route = ("the default dataset" if args.default else args.kitti
+             or f"synthetic {args.frames} frames {args.size[0]}x{args.size[1]}")
+    print(f"route: {route}; variant {args.variant}; overrides: {' '.join(overrides) or 'none'}; load {fmt_load()}",
+          flush=True)
     tmp = None
     if args.workdir is None:
         tmp = tempfile.TemporaryDirectory(prefix="repro-speed-")
@@ -166,11 +178,16 @@ def main() -> None:
             commit = checkout(rev, ws)
             print(f"{rev} ({commit}): dvc repro in {ws} (load {fmt_load()})", flush=True)
             r = repro(ws, overrides)
-            r["metrics"] = json.loads((ws / "metrics" / f"{args.variant}.json").read_text())
             params = yaml.safe_load((ws / "params.yaml").read_text())
-            r["method_stages"] = variant_lib.method_stages(args.variant, params["variants"][args.variant])
+            shown = args.variant if args.variant != "all" else next(iter(params["variants"]))
+            r["metrics"] = json.loads((ws / "metrics" / f"{shown}.json").read_text())
+            r["all_metrics"] = {v: json.loads((ws / "metrics" / f"{v}.json").read_text()) for v in params["variants"]}
+            r["method_stages"] = variant_lib.method_stages(shown, params["variants"][shown])
             r.update(rev=rev, commit=commit)
             print_repro(f"{rev} ({commit})", r, cores)
+            if len(r["all_metrics"]) > 1:
+                print("ATE per variant: " + ", ".join(f"{v} {m['ate_rmse_m']:.4f} m ({m['num_registered']}/"
+                                                      f"{m['num_frames']})" for v, m in r["all_metrics"].items()))
             results["revisions"].append(r)
         sequence = Sequence.load(args.workdir / "rev0" / "data" / "sequence")
         from colmap_anchor import run_anchor
