@@ -133,6 +133,21 @@ def measure(label: str, overrides: list[str], workdir: Path, anchor: bool, keep:
             "max_rss_mib": usage.ru_maxrss / 1024, "load_after": os.getloadavg()}
 
 
+# --------------------------------------------------------------------------- routes
+def synthetic_overrides(frames: int, size) -> list[str]:
+    """Hydra overrides of the synthetic route with ``frames`` frames at ``size`` (W, H)."""
+    return ["dataset=synthetic", f"dataset.num_frames={frames}", f"+dataset.width={size[0]}",
+            f"+dataset.height={size[1]}"]
+
+
+def kitti_overrides(spec: str, root: Path, model: Path) -> list[str]:
+    """Hydra overrides of KITTI odometry ``SEQ:FIRST-LAST`` under ``root``, P-ENet from ``model``."""
+    seq, _, span = spec.partition(":")
+    first, _, last = span.partition("-")
+    return ["dataset=kitti_odometry", f"dataset.root={root.resolve()}", f"dataset.sequence='{seq}'",
+            f"dataset.first={int(first)}", f"dataset.last={int(last)}", f"segment.onnx.path={model.resolve()}"]
+
+
 # --------------------------------------------------------------------------- printing
 def fmt_load(load) -> str:
     return "/".join(f"{x:.1f}" for x in load)
@@ -206,20 +221,16 @@ def main() -> None:
 
     print_machine()
     print(f"load average {fmt_load(os.getloadavg())}; variant {VARIANT} (+temporal+semantic), refinement on")
-    model = f"segment.onnx.path={args.model.resolve()}"
     routes = []
     for n in args.frames:
-        over = ["dataset=synthetic", f"dataset.num_frames={n}", f"+dataset.width={args.size[0]}",
-                f"+dataset.height={args.size[1]}"]
+        over = synthetic_overrides(n, args.size)
         if args.segment == "onnx":
-            over += ["segment=penet", model]
+            over += ["segment=penet", f"segment.onnx.path={args.model.resolve()}"]
         routes.append((f"synthetic{n}_{args.size[0]}x{args.size[1]}_{args.segment}", n, over))
     for spec in args.kitti:
         seq, _, span = spec.partition(":")
         first, _, last = span.partition("-")
-        over = ["dataset=kitti_odometry", f"dataset.root={args.kitti_root.resolve()}", f"dataset.sequence='{seq}'",
-                f"dataset.first={int(first)}", f"dataset.last={int(last)}", model]
-        routes.append((f"kitti{seq}_{int(first)}-{int(last)}", None, over))
+        routes.append((f"kitti{seq}_{int(first)}-{int(last)}", None, kitti_overrides(spec, args.kitti_root, args.model)))
     tmp = None
     if args.workdir is None:
         tmp = tempfile.TemporaryDirectory(prefix="pipeline-speed-")

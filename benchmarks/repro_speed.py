@@ -49,27 +49,19 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 from machine import print_machine  # noqa: E402
+from pipeline_speed import fmt_load, kitti_overrides, synthetic_overrides  # noqa: E402
 
 KITTI_ROOT = REPO / ".." / "shared" / "data" / "kitti_odometry"
 PENET = REPO / ".." / "shared" / "models" / "penet_cityscapes_plain_dynHW.onnx"
 VARIANTS = ("baseline", "temporal", "semantic", "moving")
 
 
-def fmt_load() -> str:
-    return "/".join(f"{x:.1f}" for x in os.getloadavg())
-
-
 def dataset_overrides(args) -> list[str]:
     if args.default:
         return []
     if args.kitti:
-        seq, _, span = args.kitti.partition(":")
-        first, _, last = span.partition("-")
-        return ["dataset=kitti_odometry", f"dataset.root={args.kitti_root.resolve()}", f"dataset.sequence='{seq}'",
-                f"dataset.first={int(first)}", f"dataset.last={int(last)}",
-                f"segment.onnx.path={args.model.resolve()}"]
-    return ["dataset=synthetic", f"dataset.num_frames={args.frames}", f"+dataset.width={args.size[0]}",
-            f"+dataset.height={args.size[1]}"]
+        return kitti_overrides(args.kitti, args.kitti_root, args.model)
+    return synthetic_overrides(args.frames, args.size)
 
 
 def checkout(rev: str, workspace: Path) -> str:
@@ -165,8 +157,8 @@ def main() -> None:
     overrides = dataset_overrides(args) + removed + args.set
     route = ("the default dataset" if args.default else args.kitti
              or f"synthetic {args.frames} frames {args.size[0]}x{args.size[1]}")
-    print(f"route: {route}; variant {args.variant}; overrides: {' '.join(overrides) or 'none'}; load {fmt_load()}",
-          flush=True)
+    print(f"route: {route}; variant {args.variant}; overrides: {' '.join(overrides) or 'none'}; "
+          f"load {fmt_load(os.getloadavg())}", flush=True)
     tmp = None
     if args.workdir is None:
         tmp = tempfile.TemporaryDirectory(prefix="repro-speed-")
@@ -176,7 +168,7 @@ def main() -> None:
         for i, rev in enumerate(args.rev):
             ws = args.workdir / f"rev{i}"
             commit = checkout(rev, ws)
-            print(f"{rev} ({commit}): dvc repro in {ws} (load {fmt_load()})", flush=True)
+            print(f"{rev} ({commit}): dvc repro in {ws} (load {fmt_load(os.getloadavg())})", flush=True)
             r = repro(ws, overrides)
             params = yaml.safe_load((ws / "params.yaml").read_text())
             shown = args.variant if args.variant != "all" else next(iter(params["variants"]))
@@ -196,7 +188,7 @@ def main() -> None:
         for mapper in args.anchors:
             features, octave = settings[mapper]
             print(f"\nplain pycolmap {mapper} ({features} features, first_octave {octave}, all cores; load "
-                  f"{fmt_load()})", flush=True)
+                  f"{fmt_load(os.getloadavg())})", flush=True)
             t = time.perf_counter()
             a = run_anchor(sequence, max_features=features, first_octave=octave, num_threads=-1, mappers=(mapper,))
             a["wall_s"] = time.perf_counter() - t
