@@ -222,6 +222,7 @@ road:
   min_frames: 5
   scale_method: trajectory
   min_road_points: 100
+  focal: sequence
   seed: 0
   surface:
     enabled: true

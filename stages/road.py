@@ -1,7 +1,8 @@
 """Stage ``road@<variant>``: metric scale from the road and the known camera height; road surface.
 
 Reads the final model ``models/refined/<variant>``, the segment stage's per-frame
-Cityscapes trainIds ``data/masks/labels`` and the images. Writes ``road/<variant>/``:
+Cityscapes trainIds ``data/masks/labels``, the images and the sequence's camera (its focal
+length is the one the heights are measured at, ``road.focal``). Writes ``road/<variant>/``:
 ``summary.json`` (scale, or null and the reason; its spread; counts; the orthophoto's
 georeference), ``frames.csv`` (each frame's camera height above its road plane, or
 why it has none), and with a scale ``orthophoto.png`` (top view of the road, metres,
@@ -28,7 +29,8 @@ def main(params, args):
             result = road.RoadResult.without_model(sequence.names, camera_height)
         else:
             result = road.analyse(rec, lambda n: read_label_image(artifacts.LABELS / n), sequence.names,
-                                  camera_height, params.road, image=lambda n: read_image(sequence.image_path(n)))
+                                  camera_height, params.road, image=lambda n: read_image(sequence.image_path(n)),
+                                  reference_camera=sequence.camera)
         if result.surface is not None:
             write_png(tmp / artifacts.ORTHOPHOTO, result.surface.image())
             artifacts.write_surface(tmp / artifacts.SURFACE, result.surface.points(), result.surface.intensity)

@@ -173,6 +173,56 @@ def test_surface_is_in_metres_and_written_as_ply(result, tmp_path):
     assert np.percentile(np.abs(world[:, 2]), 95) < 0.05
 
 
+def focal_stretched(rec, k: float):
+    """The model a mapper finds with its focal length refined to f / k on a straight forward route:
+    every offset from the camera path's line stretched by k (heights included), lengths along it
+    kept, the camera's focal length divided by k. Each image's observations stay where they were."""
+    import pycolmap
+
+    out = pycolmap.Reconstruction(rec)
+    centres = np.array([out.images[i].projection_center() for i in sorted(out.images)])
+    c0, d = centres[0], centres[-1] - centres[0]
+    d /= np.linalg.norm(d)
+
+    def stretch(X):
+        v = np.atleast_2d(X) - c0
+        along = v @ d
+        return c0 + along[:, None] * d + k * (v - along[:, None] * d)
+
+    for p in out.points3D.values():
+        p.xyz = stretch(p.xyz)[0]
+    for img in out.images.values():
+        R = img.cam_from_world().rotation.matrix()
+        C = stretch(img.projection_center())[0]
+        img.frame.rig_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(R), -R @ C)
+    for cam in out.cameras.values():
+        fx, fy, cx, cy = cam.params
+        cam.params = [fx / k, fy / k, cx, cy]
+    return out
+
+
+def test_heights_are_taken_back_to_the_sequence_focal_length(scene, result):
+    """A model whose focal length came out 10 % short has heights 10 % too tall against its lengths:
+    at the sequence's focal length (``focal: sequence``, given the camera) the scale is the true one,
+    at the model's own (``focal: model``) it is 10 % off."""
+    from drivesfm.sequence import Camera
+
+    k = 1.1
+    rec = focal_stretched(scene["rec"], k)
+    fx, fy, cx, cy = scene["rec"].cameras[1].params
+    known = Camera(scene["rec"].cameras[1].width, scene["rec"].cameras[1].height, fx, fy, cx, cy)
+    off = {"surface": {"enabled": False}, "drift": {"enabled": False}}
+    taken_back = road.analyse(rec, scene["labels"], scene["names"], scene["height"], off, reference_camera=known)
+    own = road.analyse(rec, scene["labels"], scene["names"], scene["height"], {**off, "focal": "model"},
+                       reference_camera=known)
+    assert taken_back.summary()["focal_ratio"] == pytest.approx({"min": 1 / k, "max": 1 / k})
+    assert own.summary()["focal_ratio"] == {"min": 1.0, "max": 1.0}
+    assert taken_back.scale / result.scale == pytest.approx(1.0, abs=0.005)
+    assert own.scale / result.scale == pytest.approx(1 / k, abs=0.005)
+    for f in taken_back.frames:  # metric heights at the known focal length
+        assert f["height_m"] == pytest.approx(1.6, abs=0.05)
+
+
 def test_same_seed_same_result(scene, result):
     again = road.analyse(scene["rec"], scene["labels"], scene["names"], scene["height"], {"surface": {"enabled": False}})
     assert again.scale == result.scale

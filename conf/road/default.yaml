@@ -14,6 +14,8 @@ min_frames: 5          # fewer frames with a height: no scale
 scale_method: trajectory  # trajectory: the scale that best fits the path re-scaled frame by frame
                           # (right under scale drift); median: known height / median height
 min_road_points: 100   # fewer road points in the model: no scale
+focal: sequence        # the focal length heights are measured at: sequence (the known camera) or model
+                       # (its own): a refined focal f' stretches heights by f/f' (docs/architecture.md)
 seed: 0
 surface:
   enabled: true

@@ -7,8 +7,9 @@ height above the road, and the semantic labels say where the road is. The road s
 1. :mod:`.points`: the model's **road points** (most of their observations on road pixels)
    and its registered frames in sequence order;
 2. :mod:`.planes`: the **local road plane** under each frame (RANSAC, then least squares);
-3. :mod:`.scale`: the **camera height** above it per frame and the model's **scale**
-   (known height / height: the median, or the trajectory fit), with its spread;
+3. :mod:`.scale`: the **camera height** above it per frame (at the sequence camera's focal
+   length, ``focal``: a refined focal length stretches a model's heights) and the model's
+   **scale** (known height / height: the median, or the trajectory fit), with its spread;
 4. :mod:`.drift`: the **scale drift** along the route, from the road points each frame's
    neighbours observe, into a drift-corrected metric path (``road.drift``);
 5. :mod:`.surface`: the **road surface**, each frame's road pixels on its plane, mosaicked

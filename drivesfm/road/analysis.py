@@ -40,6 +40,12 @@ default_conf = {
     "min_frames": 5,          # fewer frames with a height: no scale
     "scale_method": "trajectory",  # trajectory: fit the path re-scaled frame by frame; median: of the heights
     "min_road_points": 100,   # fewer road points in the whole model: no scale
+    # the focal length the heights are measured at: sequence (data/sequence/camera.json's, the
+    # known camera) or model (the final model's own, as mapped and refined). A focal length f'
+    # refined away from the true f stretches a forward-moving model's heights by f/f' against
+    # its lengths (the global mapper's KITTI 07 camera: 685 px for 707), so each height is
+    # taken back by f'/f; the two agree where the mapper held the camera (focal_ratio 1)
+    "focal": "sequence",
     "seed": 0,
     "surface": {
         "enabled": True,
@@ -65,6 +71,7 @@ rules = {
     "min_frames": integer(min=1),
     "scale_method": choice("trajectory", "median"),
     "min_road_points": integer(min=0),
+    "focal": choice("sequence", "model"),
     "seed": integer(min=0),
     "surface": {
         "enabled": boolean(),
@@ -112,6 +119,7 @@ class RoadResult:
     surface_reason: str | None = None
     drift: DriftResult | None = None  # the drift-corrected path (None: not computed)
     drift_summary: dict = field(default_factory=lambda: {"applied": False, "reason": "not computed"})
+    focal_ratio: dict[str, float] = field(default_factory=dict)  # registered frame -> model fy / reference fy
 
     @classmethod
     def without_model(cls, names: list[str], camera_height: float, reason: str = "no reconstruction"):
@@ -138,6 +146,8 @@ class RoadResult:
         out["surface"] = self.surface.describe() if self.surface is not None else None
         out["surface_reason"] = self.surface_reason
         out["drift"] = self.drift_summary
+        ratios = list(self.focal_ratio.values())
+        out["focal_ratio"] = {"min": min(ratios), "max": max(ratios)} if ratios else None
         return out
 
     def drift_poses(self) -> dict[str, np.ndarray]:
@@ -165,9 +175,25 @@ def check_camera_height(value, allow_none: bool = False) -> float | None:
     return height
 
 
+def focal_ratios(rec, names: list[str], reference, conf) -> dict[str, float]:
+    """Per registered frame of ``names``: its model camera's fy / the reference camera's at the same
+    image size (``reference``: a :class:`drivesfm.sequence.Camera`; 1 with ``focal: model`` or no
+    reference). A model's heights times this ratio are its heights at the reference focal length."""
+    if conf.focal == "model" or reference is None:
+        return {n: 1.0 for n in names}
+    by_name = {img.name: rec.cameras[img.camera_id] for img in rec.images.values() if img.has_pose}
+    out = {}
+    for n in names:
+        cam = by_name[n]
+        fy = float(cam.focal_length_y)
+        out[n] = fy / reference.scaled(int(cam.width), int(cam.height)).fy
+    return out
+
+
 def model_scale(result: RoadResult, frames: Frames, planes: dict, conf) -> None:
-    """Set ``result.scale`` and its statistics from the per-frame heights, or the reason there is none."""
-    heights = {n: p[2] for n, p in planes.items()}
+    """Set ``result.scale`` and its statistics from the per-frame heights (at the reference focal length,
+    ``result.focal_ratio``), or the reason there is none."""
+    heights = {n: p[2] * result.focal_ratio[n] for n, p in planes.items()}
     unknown = "" if result.camera_height is not None else f"{NO_CAMERA_HEIGHT}; and "
     if result.num_road_points < int(conf.min_road_points):
         result.reason = (f"{unknown}{result.num_road_points} road points in the model "
@@ -191,7 +217,7 @@ def model_scale(result: RoadResult, frames: Frames, planes: dict, conf) -> None:
         return
     for row in result.frames:
         if row["height"] is not None:
-            row["height_m"] = row["height"] * result.scale
+            row["height_m"] = row["height"] * result.focal_ratio[row["name"]] * result.scale
 
 
 def drift_correction(result: RoadResult, rec, frames: Frames, pts: RoadPoints, is_road: np.ndarray,
@@ -207,7 +233,7 @@ def drift_correction(result: RoadResult, rec, frames: Frames, pts: RoadPoints, i
         return
     observed = observed_road_points(rec, frames.names, pts.ids, is_road)
     heights, counts = local_heights(frames, observed, pts.xyz, conf, dc, fit_local_plane)
-    road_heights = np.array([planes[n][2] if n in planes else np.nan for n in frames.names])
+    road_heights = np.array([planes[n][2] * result.focal_ratio[n] if n in planes else np.nan for n in frames.names])
     corrected = correct(frames, road_heights, heights, counts, result.camera_height, result.scale, dc)
     result.drift = corrected
     result.drift_summary = corrected.summary(dc)
@@ -218,13 +244,15 @@ def drift_correction(result: RoadResult, rec, frames: Frames, pts: RoadPoints, i
 
 
 def analyse(rec, labels: Callable[[str], np.ndarray] | dict, names: list[str], camera_height: float,
-            conf=None, image: Callable[[str], np.ndarray] | None = None) -> RoadResult:
+            conf=None, image: Callable[[str], np.ndarray] | None = None, reference_camera=None) -> RoadResult:
     """Road points, local planes, per-frame camera heights, scale and (optionally) the road surface.
 
     ``labels(name)``: the frame's Cityscapes trainId map; ``names``: all frames of the
     sequence in order; ``camera_height``: the known mounting height in metres;
     ``image(name)``: the frame's grayscale image, for the road surface (None: no surface).
     ``camera_height`` None: no metric scale, the rest (planes, heights in model units, their spread) still.
+    ``reference_camera``: the sequence's camera (:class:`drivesfm.sequence.Camera`), whose focal length
+    the heights are measured at (``focal: sequence``); None: the model's own.
     """
     conf = load_conf(conf)
     camera_height = check_camera_height(camera_height, allow_none=True)
@@ -245,7 +273,8 @@ def analyse(rec, labels: Callable[[str], np.ndarray] | dict, names: list[str], c
     is_road = pts.is_road(float(conf.road_fraction))
     planes = local_planes(frames, pts.xyz[is_road], rows, conf)
     result = RoadResult(camera_height=camera_height, frames=[rows[n] for n in names],
-                        num_points=len(pts.ids), num_road_points=int(is_road.sum()))
+                        num_points=len(pts.ids), num_road_points=int(is_road.sum()),
+                        focal_ratio=focal_ratios(rec, frames.names, reference_camera, conf))
     model_scale(result, frames, planes, conf)
     drift_correction(result, rec, frames, pts, is_road, planes, rows, conf)
     if not conf.surface.enabled:
