@@ -292,5 +292,7 @@ evaluation:
   min_frames: 3
   rpe_delta: 1
   alignment: sim3
+  max_turn_deg: 20.0
+  max_step_ratio: 10.0
 report:
   title: Temporal matching and semantic masking for monocular SfM

@@ -40,6 +40,10 @@ evaluation:
   # (scale from the road and dataset.camera_height, no ground truth), se3_path_length
   # (scale from the ground truth's path length). All three are in the metrics.
   alignment: sim3
+  # A break in the final camera path (no ground truth needed; the report names it): a turn
+  # above max_turn_deg between consecutive frames, or a step max_step_ratio times its neighbours'.
+  max_turn_deg: 20.0
+  max_step_ratio: 10.0
 
 report:
   title: Temporal matching and semantic masking for monocular SfM

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import choice, integer, merge
+from .config import choice, integer, merge, number
 
 #: The ATE alignments, in the order the report lists them.
 ALIGNMENTS = ("sim3", "se3_road_scale", "se3_path_length")
@@ -32,12 +32,25 @@ default_conf = {
     "min_frames": 3,  # fewer registered frames with ground truth: no ATE (reported as null)
     "rpe_delta": 1,  # frames between the two poses of a relative error
     "alignment": "sim3",  # the headline ATE: sim3 | se3_road_scale | se3_path_length
+    # a break in the final model's path (drivesfm.poses.motion_breaks, no ground truth needed):
+    # a turn above this between consecutive frames (driving at 10 Hz: at most 5.3 deg per frame
+    # on the routes here), or a step this many times its neighbours' (at most 5.6 in any model
+    # that mapped; 12-89 where a global model broke)
+    "max_turn_deg": 20.0,
+    "max_step_ratio": 10.0,
 }
 rules = {
     "min_frames": integer(min=3),  # Sim(3) alignment needs three positions
     "rpe_delta": integer(min=1),
     "alignment": choice(*ALIGNMENTS),
+    "max_turn_deg": number(above=0),
+    "max_step_ratio": number(above=1),
 }
+
+
+def load_conf(conf=None, where: str = "evaluation"):
+    """The evaluation config merged with :data:`default_conf` and checked."""
+    return merge(default_conf, conf, where=where, rules=rules)
 
 
 def _nan_stats() -> dict:
@@ -84,7 +97,7 @@ def evaluate_trajectory(names: list[str], gt: dict[str, np.ndarray], est: dict[s
     from evo.core.trajectory import PosePath3D
     from evo.main_rpe import rpe
 
-    conf = merge(default_conf, conf, where="evaluation", rules=rules)
+    conf = load_conf(conf)
     common = [n for n in names if n in gt and n in est]
     out = {
         "num_frames": len(names),

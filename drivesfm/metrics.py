@@ -16,7 +16,7 @@ import pandas as pd
 
 from . import artifacts, evaluation, timing, variants
 from .io import atomic_path, write_json
-from .poses import camera_poses
+from .poses import camera_poses, motion_breaks
 from .sequence import Sequence, read_poses, write_poses
 
 FRAME_COLUMNS = ["frame", "name", "error", "error_m"]
@@ -65,8 +65,10 @@ def evaluate_variant(name: str, variant: Mapping[str, Any], conf: Mapping[str, A
     with_gt = bool(sequence.poses)
     at_road_scale = evaluation.scaled_poses(final[0], road["scale"])
     times = timing.stage_times(variants.method_stages(name, variant))
+    checked = evaluation.load_conf(conf)
+    breaks = motion_breaks(sequence.names, final[0], float(checked.max_step_ratio), float(checked.max_turn_deg))
     metrics = assemble_metrics(name, variant.label, sequence, summaries, final, mapped_error, result,
-                               before_ba, corrected, times, at_road_scale)
+                               before_ba, corrected, times, at_road_scale, breaks)
     index = {n: i for i, n in enumerate(sequence.names)}
     frames = pd.DataFrame([{"frame": index[f["name"]], "name": f["name"], "error": error, "error_m": f[key]}
                            for key, error in (("ate_m", "ATE"), ("rpe_m", "RPE"))
@@ -79,8 +81,9 @@ def evaluate_variant(name: str, variant: Mapping[str, Any], conf: Mapping[str, A
 
 def assemble_metrics(name: str, label: str, sequence: Sequence, summaries: dict, final: tuple,
                      mapped_error: float, result: dict, before_ba: dict, corrected: dict,
-                     times: dict, at_road_scale: dict) -> dict:
-    """The flat metrics dict of one variant (the keys of ``metrics/<variant>.json``)."""
+                     times: dict, at_road_scale: dict, breaks: list[dict]) -> dict:
+    """The flat metrics dict of one variant (the keys of ``metrics/<variant>.json``); ``breaks``: the
+    final model's :func:`drivesfm.poses.motion_breaks`."""
     mapped, refined, ka = summaries["mapped"], summaries["refined"], summaries["ka"]
     pairing, matched, road = summaries["pairing"], summaries["matched"], summaries["road"]
     final_poses, final_error, final_focal = final
@@ -125,6 +128,8 @@ def assemble_metrics(name: str, label: str, sequence: Sequence, summaries: dict,
         # which frames are missing, and which of them had no verified match at all (black, featureless)
         "unregistered_frames": [n for n in sequence.names if n not in final_poses],
         "unmatched_frames": [sequence.names[i] for i in mapped.get("unmatchable_frames", [])],
+        # steps of the final path no driving camera makes (evaluation.max_turn_deg, max_step_ratio)
+        "num_motion_breaks": len(breaks), "motion_breaks": breaks,
         "ate_rmse_m_before_ba": before_ba["ate"]["rmse"],
         "reprojection_error_px": final_error,
         "reprojection_error_mapped_px": mapped_error,

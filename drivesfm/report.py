@@ -175,6 +175,22 @@ def unregistered_lines(metrics: list[dict], names: list[str]) -> list[str]:
     return lines
 
 
+def motion_break_lines(metrics: list[dict], limit: int = 3) -> list[str]:
+    """One line per variant whose final path breaks between consecutive frames (``motion_breaks``)."""
+    lines = []
+    for m in metrics:
+        breaks = m.get("motion_breaks") or []
+        if not breaks:
+            continue
+        shown = "; ".join(f"{b['from']} → {b['to']}: turn {b['turn_deg']:.1f}°, step {b['step_ratio']:.1f}x "
+                          "its neighbours'" for b in breaks[:limit])
+        more = f" and {len(breaks) - limit} more" if len(breaks) > limit else ""
+        lines.append(f"- {m['label']}: the model breaks between {len(breaks)} pair(s) of consecutive frames, "
+                     f"which no driving camera does ({shown}{more}); its trajectory is wrong there, however "
+                     "many frames it registered.")
+    return lines
+
+
 def no_scale_lines(metrics: list[dict]) -> list[str]:
     """One line per variant without a road scale, saying why."""
     return [f"- {m['label']}: no scale: {m.get('road_scale_reason') or 'no road result'}."
@@ -421,6 +437,7 @@ def table1_lines(params, metrics: list[dict], labels: dict[str, str], names: lis
              "(their number is in the details). Time: every stage a variant needs (segmentation, extraction, "
              "pairing, matching, refinement, mapping), shared ones included.", ""]
     lines += _lines_if_any(unregistered_lines(metrics, names))
+    lines += _lines_if_any(motion_break_lines(metrics))
     reference = getattr(datasets.dataset_module(params.dataset.name), "reference_results", None)
     ref = reference(params.dataset) if reference else None
     return lines + (reference_table(ref, labels) if ref else [])
@@ -457,6 +474,7 @@ def no_gt_lines(params, sequence: Sequence, metrics: list[dict], labels: dict[st
             f"{_height_text(params)}; model units without a scale) and the time per variant; the road "
             "scale and its spread are in the road table below.", "",
             *_lines_if_any(unregistered_lines(metrics, sequence.names)),
+            *_lines_if_any(motion_break_lines(metrics)),
             "### The variants against each other", "", *cross_ate_lines(cross, labels, units),
             *_lines_if_any(no_scale_lines(metrics))]
 

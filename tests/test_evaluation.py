@@ -185,3 +185,46 @@ def test_collinear_cameras_have_no_sim3_and_do_not_crash():
     est = {n: T.copy() for n, T in gt.items()}
     res = evaluate_trajectory(list(gt), gt, est, road_scale=1.0)
     assert np.isnan(res["ate"]["rmse"]) and "collinear" in res["reason"] and res["num_evaluated"] == 6
+
+
+def _drive(n=60, step=1.0, yaw_deg_per_frame=1.0):
+    """A camera driving on a gentle curve at a constant step (camera-to-world, z forward)."""
+    poses, pos, yaw = {}, np.zeros(3), 0.0
+    for i in range(n):
+        T = np.eye(4)
+        T[:3, :3] = _rot_z(np.radians(yaw))
+        T[:3, 3] = pos
+        poses[f"{i:06d}.png"] = T
+        yaw += yaw_deg_per_frame
+        pos = pos + step * T[:3, 0]
+    return poses
+
+
+def test_a_broken_step_is_found_without_ground_truth_and_a_drive_has_none():
+    from drivesfm.poses import motion_breaks
+
+    drive = _drive()
+    names = list(drive)
+    assert motion_breaks(names, drive, 10.0, 20.0) == []
+    # the car stands still for 40 frames, then drives off: no break where it starts
+    still = {n: drive[names[0]].copy() for n in names[:40]}
+    still.update({n: drive[m] for n, m in zip(names[40:], names[1:])})
+    assert motion_breaks(names, still, 10.0, 20.0) == []
+    # one frame thrown 50 steps off the path: the steps into and out of it break
+    thrown = {n: T.copy() for n, T in drive.items()}
+    thrown[names[30]][:3, 3] += [0.0, 50.0, 0.0]
+    found = motion_breaks(names, thrown, 10.0, 20.0)
+    assert [(b["from"], b["to"]) for b in found] == [(names[29], names[30]), (names[30], names[31])]
+    assert all(b["step_ratio"] > 40 for b in found)
+    # a 36 degree turn between two frames (the rest of the path turned with it)
+    turned = {n: T.copy() for n, T in drive.items()}
+    for n in names[45:]:
+        turned[n] = np.eye(4)
+        turned[n][:3, :3] = _rot_z(np.radians(36)) @ drive[n][:3, :3]
+        turned[n][:3, 3] = _rot_z(np.radians(36)) @ (drive[n][:3, 3] - drive[names[44]][:3, 3]) + drive[names[44]][:3, 3]
+    found = motion_breaks(names, turned, 10.0, 20.0)
+    assert [(b["from"], b["to"]) for b in found] == [(names[44], names[45])]
+    assert found[0]["turn_deg"] == pytest.approx(37.0)  # the curve's own degree and the jump
+    # a frame not registered: no step is taken across the gap
+    gap = {n: T for n, T in thrown.items() if n != names[30]}
+    assert motion_breaks(names, gap, 10.0, 20.0) == []

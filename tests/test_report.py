@@ -149,6 +149,14 @@ def test_unregistered_frames_are_named_in_runs():
     assert report.frame_spans(names[::2], names, limit=3) == "000000.png, 000002.png, 000004.png and 12 more runs"
 
 
+def test_a_model_that_breaks_between_frames_is_named_in_the_report():
+    breaks = [{"from": "000395.png", "to": "000396.png", "turn_deg": 24.9, "step_ratio": 82.8}]
+    lines = report.motion_break_lines([{"label": "+t", "motion_breaks": []},
+                                       {"label": "+t+s", "motion_breaks": breaks}])
+    assert len(lines) == 1 and lines[0].startswith("- +t+s: the model breaks between 1 pair(s)")
+    assert "000395.png → 000396.png: turn 24.9°, step 82.8x" in lines[0]
+
+
 def test_provenance_says_when_the_report_and_metrics_are_not_from_the_current_params(tmp_path, monkeypatch):
     """A run that failed after a params change leaves the last report: the check names it and the keys."""
     import json
