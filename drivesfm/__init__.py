@@ -7,29 +7,43 @@ __version__ = "0.1.0"
 import os as _os
 
 
-def _pin_blas_kernel() -> None:
-    """One OpenBLAS kernel on every x86-64 CPU with AVX2 and FMA: ``Haswell``.
+# numpy's runtime-dispatched AVX-512 loops (all it knows of; naming one the CPU lacks is harmless)
+_NUMPY_AVX512 = ("AVX512F AVX512CD AVX512_KNL AVX512_KNM AVX512_SKX AVX512_CLX AVX512_CNL "
+                 "AVX512_ICL AVX512_SPR")
 
-    OpenBLAS picks its kernel by CPU (Haswell on AVX2, SkylakeX on AVX-512, ...), and the
-    kernels round sums differently: numpy's OpenBLAS in the bundle adjustments, and the one
-    pycolmap links statically in mapping, where on the default's exhaustive Baseline another
-    kernel moved the ATE by 7 % (docs/architecture.md, Determinism). OpenBLAS reads the
-    choice when it loads, so this runs on the package's import, before any stage imports numpy
-    or pycolmap (``stages/__init__.py`` imports the package first). A kernel the user sets in
-    ``OPENBLAS_CORETYPE`` is kept.
+
+def _pin_cpu_kernels() -> None:
+    """One set of float kernels on every x86-64 CPU with AVX2 and FMA: Haswell's.
+
+    Sums round differently per kernel, and the rounding moves results (docs/architecture.md,
+    Determinism: Across machines):
+    - OpenBLAS picks its kernel by CPU (Haswell on AVX2, SkylakeX on AVX-512, ...): numpy's
+      OpenBLAS in the bundle adjustments, and the one pycolmap links statically in mapping,
+      where on the default's exhaustive Baseline another kernel moved the ATE by 7 %. Pinned
+      with ``OPENBLAS_CORETYPE=Haswell``.
+    - numpy dispatches its own loops (``einsum``, reductions, ``exp``) to AVX-512 where the
+      CPU has it: on an AVX-512 EPYC the keypoint adjustment wrote other last bits than on an
+      AVX2 one, and the default's ``+temporal`` mapped to 0.1552 m instead of 0.1370 m. Pinned
+      by turning numpy's AVX-512 loops off (``NPY_DISABLE_CPU_FEATURES``), which leaves its
+      AVX2 loops, the ones every such CPU runs.
+    Both libraries read the choice when they load, so this runs on the package's import, before
+    any stage imports numpy or pycolmap (``stages/__init__.py`` imports the package first); the
+    pool's worker processes inherit it. A choice the user sets in ``OPENBLAS_CORETYPE`` or
+    ``NPY_DISABLE_CPU_FEATURES`` / ``NPY_ENABLE_CPU_FEATURES`` is kept.
     """
-    if "OPENBLAS_CORETYPE" in _os.environ:
-        return
     try:
         with open("/proc/cpuinfo") as f:
             flags = next((ln.split(":", 1)[1].split() for ln in f if ln.startswith("flags")), [])
     except OSError:
         return
-    if "avx2" in flags and "fma" in flags:
-        _os.environ["OPENBLAS_CORETYPE"] = "Haswell"
+    if not ("avx2" in flags and "fma" in flags):
+        return
+    _os.environ.setdefault("OPENBLAS_CORETYPE", "Haswell")
+    if not {"NPY_DISABLE_CPU_FEATURES", "NPY_ENABLE_CPU_FEATURES"} & set(_os.environ):
+        _os.environ["NPY_DISABLE_CPU_FEATURES"] = _NUMPY_AVX512
 
 
-_pin_blas_kernel()
+_pin_cpu_kernels()
 
 
 def _register_resolvers() -> None:

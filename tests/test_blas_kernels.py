@@ -87,3 +87,22 @@ def test_stages_run_with_the_pinned_kernel_unless_one_is_set():
     out = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True,
                          env={**env, "OPENBLAS_CORETYPE": "Sandybridge"})
     assert out.stdout.split()[0] == "Sandybridge" and "Sandybridge" in out.stdout, out.stdout
+
+
+@pytest.mark.skipif(not {"avx2", "fma"} <= _cpu_flags(), reason="the pin needs an AVX2/FMA x86-64 CPU")
+def test_stages_run_numpy_without_its_avx512_loops_unless_the_user_chooses():
+    """numpy's AVX-512 loops round ``einsum`` and reductions otherwise than its AVX2 ones: on an
+    AVX-512 CPU the keypoint adjustment wrote other bytes than on an AVX2 one (and the default's
+    +temporal mapped to another model). A stage runs numpy's AVX2 loops, which every AVX2 CPU has."""
+    probe = ("import stages, os; from numpy._core._multiarray_umath import __cpu_features__ as f, "
+             "__cpu_dispatch__ as d; print(os.environ.get('NPY_DISABLE_CPU_FEATURES', '').replace(' ', ','), "
+             "[k for k in d if f.get(k) and k.startswith('AVX512')], f.get('AVX2'))")
+    env = {k: v for k, v in os.environ.items() if k not in ("NPY_DISABLE_CPU_FEATURES", "NPY_ENABLE_CPU_FEATURES")}
+    out = subprocess.run([sys.executable, "-c", probe], cwd=REPO, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    disabled, dispatched, avx2 = out.stdout.split()
+    assert "AVX512F" in disabled.split(",") and dispatched == "[]" and avx2 == "True", out.stdout
+    out = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True,
+                         env={**env, "NPY_DISABLE_CPU_FEATURES": "AVX512_ICL"})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[0] == "AVX512_ICL", out.stdout
