@@ -150,6 +150,24 @@ def test_chunk_tasks_are_plain_data(tmp_path):
     assert pickle.loads(pickle.dumps(task)) == task
 
 
+def test_each_chunk_maps_from_its_own_copy_of_the_database(long_street, tmp_path, monkeypatch):
+    """Pool workers map chunks of one route database side by side. COLMAP opens a database
+    read-write with no busy timeout, and on the 411-frame route two workers opening the one file
+    at once failed with "database is locked"; so a chunk opens a private copy, never the route's."""
+    import pycolmap
+
+    image_dir, names, poses, feats, matches = first(long_street, 40)
+    db_path = tmp_path / "route.db"
+    ids = mapping.colmap.build_database(db_path, image_dir, names, CAMERA, feats, matches)
+    task = mapping.chunked.ChunkTask(0, 0, 40, str(db_path), [ids[n] for n in names], names,
+                                     dict(mapping.load_conf(None)), 0, str(tmp_path / "chunk"))
+    opened, real_open = [], pycolmap.Database.open
+    monkeypatch.setattr(pycolmap.Database, "open", lambda path, *a: opened.append(str(path)) or real_open(path, *a))
+    out = mapping.chunked.map_chunk(task)
+    assert out["num_registered"] == 40 and out["model_dir"] is not None, out
+    assert opened and str(db_path) not in opened, opened
+
+
 def test_short_route_uses_the_single_mapper(long_street):
     image_dir, short, poses, feats, sub = first(long_street, 30)
     rec, stats = mapping.reconstruct(image_dir, short, CAMERA, feats, sub, {"chunks": CHUNKS})

@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import logging
 import math
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -104,7 +106,7 @@ class ChunkTask:
     index: int
     start: int
     stop: int
-    database: str          # the route's COLMAP database (read only)
+    database: str          # the route's COLMAP database (read only: each chunk maps from a copy)
     image_ids: list[int]   # the chunk's frames, in temporal order
     names: list[str]
     conf: dict             # the mapper config (drivesfm.mapping), merged
@@ -121,11 +123,16 @@ def map_chunk(task: ChunkTask) -> dict:
 
     conf = OmegaConf.create(task.conf)
     pycolmap.set_random_seed(int(task.seed))
-    with pycolmap.Database.open(task.database) as db:
-        cache_opts = pycolmap.DatabaseCacheOptions()
-        cache_opts.min_num_matches = int(conf.min_num_matches)
-        cache_opts.image_names = set(task.names)
-        cache = pycolmap.DatabaseCache.create(db, cache_opts)
+    # each chunk reads its own copy: COLMAP opens a database read-write and sets up its schema,
+    # and two pool workers opening the route's one file at once failed ("database is locked")
+    with tempfile.TemporaryDirectory(prefix="chunk-db-", dir=Path(task.database).parent) as tmp:
+        private = Path(tmp) / Path(task.database).name
+        shutil.copyfile(task.database, private)
+        with pycolmap.Database.open(str(private)) as db:
+            cache_opts = pycolmap.DatabaseCacheOptions()
+            cache_opts.min_num_matches = int(conf.min_num_matches)
+            cache_opts.image_names = set(task.names)
+            cache = pycolmap.DatabaseCache.create(db, cache_opts)
     mapper = sequential.SequentialMapper(cache, task.image_ids, pipeline_options(conf, task.seed),
                                          conf.sequential, desc=f"map chunk {task.index}")
     models, extra = mapper.run()
