@@ -117,6 +117,7 @@ refine:
     frames_without_plane: true
     max_iterations: 30
     function_tolerance: 1.0e-06
+    banded_min_parameters: 2000
   BA:
     apply: true
     strategy: feature_reference
@@ -131,6 +132,7 @@ refine:
     refine_intrinsics: false
     min_track_length: 2
     prior_weight: 0.01
+    banded_min_parameters: 2000
     references:
       loss:
         name: cauchy

@@ -67,6 +67,19 @@ def test_same_input_same_result(scene, drifted, corrected):  # noqa: F811
     assert all(np.array_equal(a[n], b[n]) for n in a)
 
 
+def test_a_banded_reduced_system_gives_the_dense_result(scene, drifted, corrected):  # noqa: F811
+    """The reduced camera system solved as a band matrix (what routes of 2000 parameters and more
+    get) takes the dense solve's steps: the same cost and poses to rounding."""
+    rec = copy(drifted)
+    stats = height_prior.height_prior_adjustment(rec, scene["labels"], {"banded_min_parameters": 1})
+    assert corrected[1]["band_width"] is None   # this short street: dense by default
+    assert 0 < stats["band_width"] < stats["num_images"] * 8 / 4
+    assert stats["iterations"] == corrected[1]["iterations"]
+    assert stats["final_cost"] == pytest.approx(corrected[1]["final_cost"], rel=1e-9)
+    a, b = camera_poses(rec), camera_poses(corrected[0])
+    assert max(np.abs(a[n] - b[n]).max() for n in a) < 1e-8
+
+
 def test_without_road_nothing_changes_and_the_reason_is_given(scene, drifted):  # noqa: F811
     rec = copy(drifted)
     no_road = {n: np.full_like(v, 255) for n, v in scene["labels"].items()}

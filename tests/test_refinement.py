@@ -293,19 +293,22 @@ def test_off_changes_nothing(scene):
     assert all(np.array_equal(out[n], true[n]) for n in names)
 
 
-@pytest.mark.parametrize("shared_focal", [False, True])
-def test_schur_solver_matches_a_dense_solve(shared_focal):
-    """The pairwise Schur complement gives the step of the full damped system, solved densely.
+@pytest.mark.parametrize("shared_focal, banded", [(False, False), (True, False), (False, True), (True, True)])
+def test_schur_solver_matches_a_dense_solve(shared_focal, banded):
+    """The pairwise Schur complement gives the step of the full damped system, solved densely,
+    whether the reduced system is held dense or as a band matrix.
 
     Observations mix free, fixed (the dummy index) and shared (SIMPLE_PINHOLE's one focal
-    length for fx and fy) camera parameters, as the two BAs' layouts do.
+    length for fx and fy) camera parameters, as the two BAs' layouts do. Intrinsics shared
+    by every camera couple all of them: such a system is never banded; the banded cases
+    give the extra parameters to one camera each (a frame's road normal in the height prior).
     """
     from types import SimpleNamespace
 
     from drivesfm.refinement.levenberg import SchurSolver
 
     rng = np.random.default_rng(3)
-    n_img, n_pts, nc = 12, 60, 8
+    n_img, n_pts, nc = (40, 200, 8) if banded else (12, 60, 8)
     img, pt = [], []
     for p in range(n_pts):   # tracks of 1 to 6 consecutive frames
         s, m = rng.integers(0, n_img - 1), rng.integers(1, 7)
@@ -313,18 +316,30 @@ def test_schur_solver_matches_a_dense_solve(shared_focal):
         img += list(frames)
         pt += [p] * len(frames)
     img, pt = np.array(img), np.array(pt)
-    nr = 6 * (n_img - 1) + 2
+    nr = 6 * (n_img - 1) + (0 if banded else 2)
     pose = np.arange(n_img * 6).reshape(n_img, 6) - 6
     pose[0] = -1
     extra = np.full((len(img), 2), -1)
-    extra[img % 3 == 0] = [nr - 2, nr - 2 if shared_focal else nr - 1]
+    if banded:   # two parameters of each third frame's own, the last of them shared when shared_focal
+        own = {f: nr + 2 * k for k, f in enumerate(range(0, n_img, 3))}
+        nr += 2 * len(own)
+        for k, f in enumerate(img):
+            if f in own:
+                extra[k] = [own[f], own[f] if shared_focal else own[f] + 1]
+    else:
+        extra[img % 3 == 0] = [nr - 2, nr - 2 if shared_focal else nr - 1]
     ridx = np.c_[pose[img], extra]
     ridx = np.where(ridx >= 0, ridx, nr)
     m = len(pt)
     huv = rng.normal(size=(m, 2, 2))
     huv = huv @ huv.transpose(0, 2, 1) + 0.1 * np.eye(2)
     guv, a_r, a_x = rng.normal(size=(m, 2)), rng.normal(size=(m, 2, nc)), rng.normal(size=(m, 2, 3))
-    solver = SchurSolver(SimpleNamespace(pt=pt), SimpleNamespace(ridx=ridx, nr=nr), n_pts)
+    solver = SchurSolver(SimpleNamespace(pt=pt), SimpleNamespace(ridx=ridx, nr=nr), n_pts,
+                         banded_min_size=1 if banded else None)
+    assert solver.banded == banded
+    if not banded:   # intrinsics shared by all cameras: too wide a band, so dense however large
+        assert not SchurSolver(SimpleNamespace(pt=pt), SimpleNamespace(ridx=ridx, nr=nr), n_pts,
+                               banded_min_size=1).banded
     lam = 1e-2
     dr, dx = solver.solve(*solver.normal_equations(huv, guv, a_r, a_x), lam)
 

@@ -45,6 +45,8 @@ height_prior:               # geometric BA: reprojection + camera height constan
                             # residuals, their normal starting at the route's median
   max_iterations: 30        # most runs converge in 24-35; the tail beyond 30 moved ATE < 0.6 mm
   function_tolerance: 1.0e-6
+  banded_min_parameters: 2000  # from this many pose + normal parameters on (~300 frames), the reduced
+                            # camera system is a band matrix (null: always dense; docs/refinement.md)
 BA:
   apply: true
   strategy: feature_reference
@@ -56,6 +58,7 @@ BA:
   refine_intrinsics: false
   min_track_length: 2
   prior_weight: 0.01        # weight of the reprojection error to the keypoints, 1/px^2 (0 = as Pixel-Perfect SfM)
+  banded_min_parameters: 2000  # from this many camera parameters on, the reduced system is a band matrix
   references:
     loss: {name: cauchy, params: [0.25]}
     iters: 100

@@ -30,7 +30,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..config import choice, integer, merge, number
+from ..config import choice, integer, merge, number, optional
 from .dense import FeaturePatches
 from .levenberg import SchurSolver, Step, minimise
 from .losses import check_loss, loss_rules, make_loss
@@ -54,6 +54,9 @@ default_conf: dict[str, Any] = {
         "loss": {"name": "cauchy", "params": [0.25]},
         "iters": 100,
     },
+    # from this many camera parameters on, the reduced camera system is solved as a band
+    # matrix when its band is narrow (levenberg.SchurSolver; null: always dense)
+    "banded_min_parameters": 2000,
 }
 
 
@@ -66,6 +69,7 @@ rules = {
     "min_track_length": integer(min=2),
     "prior_weight": number(min=0),
     "references": {"loss": loss_rules, "iters": integer(min=1)},
+    "banded_min_parameters": optional(integer(min=1)),
 }
 
 
@@ -359,7 +363,8 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
 
     layout = _parameter_layout(pb, obs, c)
     residuals = _Residuals(pb, obs, features, ref, make_loss(c.loss), float(c.prior_weight), c)
-    problem = _FeaturemetricProblem(residuals, SchurSolver(obs, layout, n_pts), layout, obs, features, c)
+    solver = SchurSolver(obs, layout, n_pts, c.banded_min_parameters)
+    problem = _FeaturemetricProblem(residuals, solver, layout, obs, features, c)
     X = pb.X.copy()
     run = minimise(problem, (pb.R.copy(), pb.c.copy(), pb.intr.copy(), X[obs.points].copy()),
                    int(c.max_iterations), float(c.function_tolerance), float(c.parameter_tolerance), name="BA")
@@ -379,6 +384,7 @@ def bundle_adjustment(rec, features: FeaturePatches, conf: Mapping[str, Any] | N
         "initial_cost": float(run.initial_cost), "final_cost": float(run.final_cost),
         "iterations": int(run.iterations), "accepted_steps": run.accepted_steps,
         "stop": run.stop, "failed_solves": int(run.failed_solves),
+        "band_width": solver.band_width,
         "time_s": time.perf_counter() - t0,
     })
     log.info("BA: %d images, %d points, %d obs; reprojection error %.3f -> %.3f px; "

@@ -72,6 +72,9 @@ default_conf: dict[str, Any] = {
     # most runs converge in 24-35 iterations; the slow tail beyond 30 moved ATE by < 0.6 mm
     "max_iterations": 30,
     "function_tolerance": 1.0e-6,
+    # from this many pose and normal parameters on, the reduced camera system is solved as a
+    # band matrix (levenberg.SchurSolver; null: always dense)
+    "banded_min_parameters": 2000,
 }
 rules = {
     "enabled": boolean(),
@@ -87,6 +90,7 @@ rules = {
     "frames_without_plane": boolean(),
     "max_iterations": integer(min=0),
     "function_tolerance": number(min=0),
+    "banded_min_parameters": optional(integer(min=1)),
 }
 
 
@@ -248,10 +252,12 @@ class _HeightPriorProblem:
     """The height-prior cost as :func:`drivesfm.refinement.levenberg.minimise` sees it:
     parameters ``(R, cc, X, N)``, plus the normals' prior ``0.5 w_n |n - n_median|^2``."""
 
-    def __init__(self, residuals: _Residuals, layout: _Layout, n_median: np.ndarray, w_n: float):
+    def __init__(self, residuals: _Residuals, layout: _Layout, n_median: np.ndarray, w_n: float,
+                 banded_min_size: int | None = None):
         self.residuals, self.layout, self.n_median, self.w_n = residuals, layout, n_median, w_n
         self.obs_pt = np.concatenate([residuals.pb.obs_pt, residuals.h_pt])
-        self.solver = SchurSolver(SimpleNamespace(pt=self.obs_pt), layout, len(residuals.pb.point_ids))
+        self.solver = SchurSolver(SimpleNamespace(pt=self.obs_pt), layout, len(residuals.pb.point_ids),
+                                  banded_min_size)
         self.rows_n = np.flatnonzero(layout.normal_idx[:, 0] >= 0)
 
     def evaluate(self, params):
@@ -267,7 +273,7 @@ class _HeightPriorProblem:
         # the normal prior: 0.5 w_n |n - n_median|^2, d n / d delta = tangents
         idx = self.layout.normal_idx[self.rows_n]
         g_n = self.w_n * np.einsum("kij,ki->kj", tangents[self.rows_n], N[self.rows_n] - self.n_median)
-        S[idx.ravel(), idx.ravel()] += self.w_n
+        self.solver.add_diagonal(S, idx.ravel(), self.w_n)
         np.add.at(g_r, idx.ravel(), g_n.ravel())
         return huv, guv, a_r, a_x, S, g_r, V, g_x, hrx, idx, g_n, tangents
 
@@ -368,7 +374,7 @@ def height_prior_adjustment(rec, labels: Callable[[str], np.ndarray] | Mapping[s
     residuals = _Residuals(pb, setup.h_img, setup.h_pt, setup.height, c)
     layout = _layout(n_img, pb.obs_img, setup.h_img, setup.used, bool(c.refine_normals))
     w_n = 0.0 if (c.normal_sigma_deg is None or not c.refine_normals) else float(np.radians(c.normal_sigma_deg)) ** -2
-    problem = _HeightPriorProblem(residuals, layout, setup.n_median, w_n)
+    problem = _HeightPriorProblem(residuals, layout, setup.n_median, w_n, c.banded_min_parameters)
     err0 = _reprojection(pb, pb.R, pb.c, pb.X)
     run = minimise(problem, (pb.R.copy(), pb.c.copy(), pb.X.copy(), setup.normals), int(c.max_iterations),
                    float(c.function_tolerance), name="height-prior BA")
@@ -388,6 +394,7 @@ def height_prior_adjustment(rec, labels: Callable[[str], np.ndarray] | Mapping[s
         "initial_cost": run.initial_cost, "final_cost": run.final_cost,
         "iterations": int(run.iterations), "accepted_steps": int(run.accepted_steps),
         "stop": run.stop, "failed_solves": int(run.failed_solves),
+        "band_width": problem.solver.band_width,
         "time_s": time.perf_counter() - t0,
     })
     log.info("height-prior BA: %d images, %d height residuals; camera-height spread %.1f %% -> %.1f %%; "

@@ -138,13 +138,20 @@ class SchurSolver:
     sparse 0/1 matrix that sums each key's products; a solve forms the small products in
     batches and multiplies (one solve of the default's height prior 0.45 -> 0.30 s against
     the sparse product ``Y W^T``, whose symbolic phase alone cost as much as its numeric one).
+
+    The reduced system is dense (n x n, a dense Cholesky) below ``banded_min_size`` parameters
+    and a band matrix above it (:class:`_Band`), unless its band is too wide (intrinsics that
+    every camera shares, exhaustive pairs). Dense on a long route costs n^3: the height-prior
+    BA of a 1000-frame route took 202 s dense and 58 s banded, with the same model to 1e-9.
     """
 
     _BATCH = 1 << 15   # pairs per batch: bounds the memory of the (nc x nc) products
 
-    def __init__(self, obs, layout, n_pts: int):
+    def __init__(self, obs, layout, n_pts: int, banded_min_size: int | None = None):
         """``obs.pt``: each observation's point; ``layout.ridx`` (M, nc): its camera-side
-        parameter indices (``layout.nr`` where fixed); ``n_pts``: the number of points."""
+        parameter indices (``layout.nr`` where fixed); ``n_pts``: the number of points;
+        ``banded_min_size``: from this many camera-side parameters on, the reduced system is
+        a band matrix when its band is narrow (:class:`_Band`; None: always dense)."""
         import scipy.sparse as sp
 
         self.op, self.ridx, self.nr, self.n_pts = obs.pt, layout.ridx, layout.nr, n_pts
@@ -173,6 +180,27 @@ class SchurSolver:
         # each observation with itself, summed per row group
         self.diag_sum = sp.csr_matrix((np.ones(n_obs), (grp, pos)), shape=(len(rows), n_obs))
         self.diag_slots = (rows[:, :, None] * size + rows[:, None, :]).ravel()
+        self.band = None
+        if banded_min_size is not None and self.nr >= banded_min_size:
+            self.band = _Band.plan(rows, ga, gb, self.nr)
+
+    @property
+    def banded(self) -> bool:
+        """Whether the reduced camera system is held and solved as a band matrix (:class:`_Band`)."""
+        return self.band is not None
+
+    @property
+    def band_width(self) -> int | None:
+        """Sub-diagonals of the banded reduced system (None: dense), for the statistics."""
+        return None if self.band is None else self.band.width
+
+    def add_diagonal(self, S, idx, w: float) -> None:
+        """``S[i, i] += w`` for the parameters ``idx`` (distinct) of the system that
+        :meth:`normal_equations` returned, dense or banded."""
+        if self.band is None:
+            S[idx, idx] += w
+        else:
+            S[0, self.band.inv[idx]] += w
 
     def normal_equations(self, huv, guv, a_r, a_x):
         op, ridx, nr, n_pts = self.op, self.ridx, self.nr, self.n_pts
@@ -184,13 +212,16 @@ class SchurSolver:
         gr = (art @ guv[:, :, None])[..., 0]
         gx = (a_x.transpose(0, 2, 1) @ guv[:, :, None])[..., 0]
         size = nr + 1
-        ii = (ridx[:, :, None] * size + ridx[:, None, :]).ravel()
-        S = np.bincount(ii, weights=hr.ravel(), minlength=size * size).reshape(size, size)
+        if self.band is None:
+            ii = (ridx[:, :, None] * size + ridx[:, None, :]).ravel()
+            S = np.bincount(ii, weights=hr.ravel(), minlength=size * size).reshape(size, size)[:nr, :nr]
+        else:
+            S = self.band.gather_groups(self.diag_sum @ hr.reshape(len(hr), -1))
         g_r = np.bincount(ridx.ravel(), weights=gr.ravel(), minlength=size)
         V = np.stack([np.bincount(op, weights=hxx[:, a, b], minlength=n_pts)
                       for a in range(3) for b in range(3)], 1).reshape(n_pts, 3, 3)
         g_x = np.stack([np.bincount(op, weights=gx[:, a], minlength=n_pts) for a in range(3)], 1)
-        return S[:nr, :nr], g_r[:nr], V, g_x, hrx
+        return S, g_r[:nr], V, g_x, hrx
 
     def reduced_coupling(self, hrx, Y):
         """``W V^-1 W^T`` (nr x nr) from ``hrx`` = W's blocks and ``Y`` = ``hrx @ V^-1`` per observation."""
@@ -204,8 +235,10 @@ class SchurSolver:
             k = hi - lo
             np.matmul(y_p[self.pa[lo:hi]], ht_p[self.pb[lo:hi]], out=prod[:k])
             acc += key_sum @ prod[:k].reshape(k, nc * nc)
-        off = np.bincount(self.pair_slots, weights=acc.ravel(), minlength=size * size).reshape(size, size)
         own = self.diag_sum @ (Y @ ht).reshape(len(Y), nc * nc)
+        if self.band is not None:
+            return self.band.gather_pairs(acc) + self.band.gather_groups(own)
+        off = np.bincount(self.pair_slots, weights=acc.ravel(), minlength=size * size).reshape(size, size)
         diag = np.bincount(self.diag_slots, weights=own.ravel(), minlength=size * size).reshape(size, size)
         return (off + off.T + diag)[:self.nr, :self.nr]
 
@@ -222,14 +255,21 @@ class SchurSolver:
         if nr:
             import scipy.linalg
 
-            dS = np.clip(np.diag(S), 1e-6, 1e32)
             Y = hrx @ Vinv[op]                                   # (M,nc,3)
-            Sch = S + np.diag(lam * dS) - self.reduced_coupling(hrx, Y)
             y = (Y @ g_x[op][:, :, None])[..., 0]
             rhs = -(g_r - np.bincount(ridx.ravel(), weights=y.ravel(), minlength=nr + 1)[:nr])
+            if self.band is None:
+                dS = np.clip(np.diag(S), 1e-6, 1e32)
+                Sch = S + np.diag(lam * dS) - self.reduced_coupling(hrx, Y)
+            else:   # band rows: row 0 is the diagonal
+                Sch = S - self.reduced_coupling(hrx, Y)
+                Sch[0] += lam * np.clip(S[0], 1e-6, 1e32)
             try:   # not positive definite (or not finite): no step; the caller damps more
-                dr = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Sch, lower=True, check_finite=True),
-                                            rhs, check_finite=False)
+                if self.band is None:
+                    dr = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Sch, lower=True, check_finite=True),
+                                                rhs, check_finite=False)
+                else:
+                    dr = self.band.solve(Sch, rhs)
             except (np.linalg.LinAlgError, ValueError):
                 return None
             full = np.concatenate([dr, [0.0]])
@@ -240,3 +280,90 @@ class SchurSolver:
             wt = np.zeros((n_pts, 3))
         dx = (Vinv @ (-g_x - wt)[:, :, None])[..., 0]
         return dr, dx
+
+
+@dataclass
+class _Band:
+    """The reduced camera system as a symmetric band matrix, in reverse Cuthill-McKee order.
+
+    Along a route, two cameras are coupled only where they see a common point, so the
+    reduced system is sparse; ordered by RCM its nonzeros lie in a band of ``width``
+    sub-diagonals and a banded Cholesky costs n width^2 instead of n^3 / 3 (1000 frames of
+    window pairs: width ~100 for n ~8000 parameters). Held in LAPACK's lower band storage,
+    ``ab[i - j, j] = A[i, j]`` for ``i >= j`` (permuted indices), so no dense n x n array is made.
+    """
+
+    perm: np.ndarray      # band position -> parameter index
+    inv: np.ndarray       # parameter index -> band position
+    width: int
+    group_src: np.ndarray   # entries of the (groups, nc*nc) per-group blocks that land in the band ...
+    group_dst: np.ndarray   # ... and where (flat index into ab)
+    pair_src: np.ndarray    # the same for the (keys, nc*nc) pair products of reduced_coupling ...
+    pair_dst: np.ndarray
+    pair_weight: np.ndarray  # ... counted twice on the diagonal (off + off^T there)
+
+    #: above this fraction of the system's size the band is no cheaper than a dense solve
+    #: (scipy's banded Cholesky against its dense one, n = 2460 / 3200: 0.046 / 0.108 s at
+    #: 0.28, 0.090 / 0.105 s at 0.51, 0.257 / 0.203 s at 0.75)
+    MAX_WIDTH_FRACTION = 0.5
+
+    @classmethod
+    def plan(cls, rows: np.ndarray, ga: np.ndarray, gb: np.ndarray, nr: int) -> "_Band | None":
+        """The band of the system whose blocks are the row groups ``rows`` (G, nc) and the
+        pairs of groups ``(ga, gb)``; None when it is wider than ``MAX_WIDTH_FRACTION``."""
+        import scipy.sparse as sp
+        from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+        nc = rows.shape[1]
+        gr = np.repeat(rows, nc, axis=1).ravel()           # (G * nc * nc,): entry (g, a, c) -> rows[g, a]
+        gc = np.tile(rows, (1, nc)).ravel()                # ... -> rows[g, c]
+        pr = np.repeat(rows[ga], nc, axis=1).ravel()
+        pc = np.tile(rows[gb], (1, nc)).ravel()
+        g_ok = np.flatnonzero((gr < nr) & (gc < nr))
+        p_ok = np.flatnonzero((pr < nr) & (pc < nr))
+        r = np.concatenate([gr[g_ok], pr[p_ok], pc[p_ok]])
+        c = np.concatenate([gc[g_ok], pc[p_ok], pr[p_ok]])
+        pattern = sp.csr_matrix((np.ones(len(r), np.int8), (r, c)), shape=(nr, nr))
+        perm = np.asarray(reverse_cuthill_mckee(pattern, symmetric_mode=True), np.int64)
+        inv = np.empty(nr, np.int64)
+        inv[perm] = np.arange(nr)
+        width = int(np.abs(inv[r] - inv[c]).max()) if len(r) else 0
+        if width > cls.MAX_WIDTH_FRACTION * nr:
+            return None
+
+        def lower(src, i, j):   # keep the entries on or below the diagonal, at their band index
+            i, j = inv[i], inv[j]
+            keep = i >= j
+            return src[keep], (i - j)[keep] * nr + j[keep]
+
+        group_src, group_dst = lower(g_ok, gr[g_ok], gc[g_ok])
+        # a pair entry (i, j) is A[i, j] (off) and A[j, i] (off^T): once in the lower band,
+        # twice where i == j
+        i, j = inv[pr[p_ok]], inv[pc[p_ok]]
+        pair_dst = np.abs(i - j) * nr + np.minimum(i, j)
+        return cls(perm, inv, width, group_src, group_dst, p_ok, pair_dst, np.where(i == j, 2.0, 1.0))
+
+    @property
+    def size(self) -> int:
+        return len(self.perm)
+
+    def _band(self, dst, weights) -> np.ndarray:
+        n = self.size
+        return np.bincount(dst, weights=weights, minlength=(self.width + 1) * n).reshape(self.width + 1, n)
+
+    def gather_groups(self, blocks: np.ndarray) -> np.ndarray:
+        """Band of the per-group blocks ``(G, nc*nc)`` summed at their rows and columns."""
+        return self._band(self.group_dst, blocks.ravel()[self.group_src])
+
+    def gather_pairs(self, products: np.ndarray) -> np.ndarray:
+        """Band of ``off + off^T``, ``off`` the pair products ``(keys, nc*nc)`` at their rows and columns."""
+        return self._band(self.pair_dst, products.ravel()[self.pair_src] * self.pair_weight)
+
+    def solve(self, ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        """``A^-1 rhs`` by banded Cholesky; LinAlgError when ``A`` is not positive definite."""
+        import scipy.linalg
+
+        factor = scipy.linalg.cholesky_banded(ab, lower=True, check_finite=True)
+        x = np.empty(self.size)
+        x[self.perm] = scipy.linalg.cho_solve_banded((factor, True), rhs[self.perm], check_finite=False)
+        return x
