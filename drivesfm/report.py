@@ -183,7 +183,8 @@ def motion_break_lines(metrics: list[dict], limit: int = 3) -> list[str]:
         if not breaks:
             continue
         shown = "; ".join(f"{b['from']} → {b['to']}: turn {b['turn_deg']:.1f}°, step {b['step_ratio']:.1f}x "
-                          "its neighbours'" for b in breaks[:limit])
+                          f"its neighbours', the steps before and after {b.get('scale_ratio', 0.0):.1f}x apart"
+                          for b in breaks[:limit])
         more = f" and {len(breaks) - limit} more" if len(breaks) > limit else ""
         lines.append(f"- {m['label']}: the model breaks between {len(breaks)} pair(s) of consecutive frames, "
                      f"which no driving camera does ({shown}{more}); its trajectory is wrong there, however "

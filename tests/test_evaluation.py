@@ -228,3 +228,19 @@ def test_a_broken_step_is_found_without_ground_truth_and_a_drive_has_none():
     # a frame not registered: no step is taken across the gap
     gap = {n: T for n, T in thrown.items() if n != names[30]}
     assert motion_breaks(names, gap, 10.0, 20.0) == []
+    # the first 12 frames at 100 times the scale of the rest (a global mapper's weak link): each
+    # step is like its neighbours but where the scale jumps, and that one step is the break
+    scaled = {n: T.copy() for n, T in drive.items()}
+    origin = drive[names[12]][:3, 3]
+    for n in names[:12]:
+        scaled[n][:3, 3] = origin + 100.0 * (drive[n][:3, 3] - origin)
+    found = motion_breaks(names, scaled, 10.0, 20.0)
+    assert [(b["from"], b["to"]) for b in found] == [(names[11], names[12])]
+    assert found[0]["scale_ratio"] > 50
+    # a car that slows from 1.5 to 0.3 steps per frame within a few frames: no break
+    braking = {names[0]: drive[names[0]].copy()}
+    speed = np.r_[np.full(30, 1.5), np.linspace(1.5, 0.3, 5), np.full(len(names) - 36, 0.3)]
+    for k, n in enumerate(names[1:]):
+        braking[n] = drive[n].copy()
+        braking[n][:3, 3] = braking[names[k]][:3, 3] + speed[k] * drive[n][:3, 0]
+    assert motion_breaks(names, braking, 10.0, 20.0) == []
