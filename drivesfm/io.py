@@ -15,6 +15,7 @@ import math
 import os
 import re
 import shutil
+import signal
 import struct
 import tempfile
 import time
@@ -30,6 +31,10 @@ class InputError(RuntimeError):
     """Bad or missing input data; the message names the file and the problem."""
 
 
+#: signals held back while a temporary output is created (see :func:`atomic_path`)
+_HELD_SIGNALS = {signal.SIGTERM, signal.SIGINT}
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path, is_dir: bool = False) -> Iterator[Path]:
     """Yield a temporary path that replaces ``path`` only if the block succeeds.
@@ -40,14 +45,22 @@ def atomic_path(path: str | Path, is_dir: bool = False) -> Iterator[Path]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(path)
-    if is_dir:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
-    else:
-        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix,
-                                    dir=path.parent)
-        os.close(fd)
-        tmp = Path(name)
+    tmp = None
+    # SIGTERM and SIGINT are held back until the temporary exists and is known here: a signal
+    # between its creation and the cleanup below left it behind (seen under load: the process
+    # stopped right after mkdir, the handler raised inside tempfile)
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
     try:
+        try:
+            if is_dir:
+                tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+            else:
+                fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix,
+                                            dir=path.parent)
+                os.close(fd)
+                tmp = Path(name)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)   # a held signal is raised here, in the try
         yield tmp
         if path.is_dir() and not path.is_symlink():
             shutil.rmtree(path)
@@ -55,7 +68,8 @@ def atomic_path(path: str | Path, is_dir: bool = False) -> Iterator[Path]:
             path.unlink()
         os.replace(tmp, path)
     except BaseException:  # an error, Ctrl-C or SIGTERM (drivesfm.stage): no debris
-        _remove(tmp)
+        if tmp is not None:
+            _remove(tmp)
         raise
 
 

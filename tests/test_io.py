@@ -126,3 +126,36 @@ def test_debris_of_killed_stages_is_swept_and_nothing_else(tmp_path):
     removed = remove_debris([tmp_path / r for r in ("data", "models", "metrics", "eval")])
     assert sorted(removed) == sorted(junk)
     assert all(p.exists() for p in keep) and not any(p.exists() for p in junk)
+
+
+@pytest.mark.parametrize("is_dir", [True, False])
+def test_a_signal_while_the_temporary_is_created_leaves_no_debris(tmp_path, monkeypatch, is_dir):
+    """SIGTERM right after the temporary is made (a stage stopped just after its mkdir, as seen
+    under load) is raised once the temporary is known, so it is removed: no debris."""
+    import os
+    import signal
+    import tempfile
+
+    class Stop(Exception):
+        pass
+
+    def handler(signum, frame):
+        raise Stop()
+
+    name = "mkdtemp" if is_dir else "mkstemp"
+    real = getattr(tempfile, name)
+
+    def make_then_signal(*args, **kwargs):
+        made = real(*args, **kwargs)
+        os.kill(os.getpid(), signal.SIGTERM)   # its handler runs at once unless the signal is held
+        return made
+
+    monkeypatch.setattr(tempfile, name, make_then_signal)
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        with pytest.raises(Stop):
+            with atomic_path(tmp_path / "out", is_dir=is_dir):
+                pass
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert list(tmp_path.iterdir()) == []
