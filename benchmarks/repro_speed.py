@@ -3,7 +3,7 @@
 Usage (from the repository root):
 
     .venv/bin/python benchmarks/repro_speed.py [--kitti 07:0-159 | --frames 411 [--size 1408 376] | --default]
-        [--variant semantic | all] [--rev HEAD ...] [--anchors [incremental] [global]] [--set KEY=VALUE ...]
+        [--variant semantic | all] [--rev HEAD ...] [--anchors [incremental] [global] | --anchors none] [--set KEY=VALUE ...]
         [--workdir DIR] [--keep] [--json FILE]
 
 ``--default`` is ``make repro``'s run: the embedded default dataset and every variant, with no
@@ -137,12 +137,15 @@ def main() -> None:
     parser.add_argument("--variant", choices=(*VARIANTS, "all"), default="semantic",
                         help="the variant kept in params.yaml (all: every variant; its table shows the first)")
     parser.add_argument("--rev", nargs="+", default=["HEAD"], help="commits to time, one clone each")
-    parser.add_argument("--anchors", nargs="*", choices=("incremental", "global"), default=["incremental", "global"])
+    parser.add_argument("--anchors", nargs="*", choices=("incremental", "global", "none"), default=["incremental", "global"],
+                        help="the plain pycolmap anchors (default, and --anchors alone: both; none: no anchor)")
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="Hydra overrides")
     parser.add_argument("--workdir", type=Path, help="where the clones go (default: a temporary folder)")
     parser.add_argument("--keep", action="store_true", help="keep the clones")
     parser.add_argument("--json", type=Path, help="also write the results here")
     args = parser.parse_args()
+    # --anchors with no name used to run none, silently: alone it means both, as by default
+    args.anchors = [] if "none" in args.anchors else (args.anchors or ["incremental", "global"])
     if args.frames is None and args.kitti is None and not args.default:
         args.kitti = "07:0-159"
     if args.default:
