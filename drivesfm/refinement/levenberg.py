@@ -288,8 +288,9 @@ class _Band:
 
     Along a route, two cameras are coupled only where they see a common point, so the
     reduced system is sparse; ordered by RCM its nonzeros lie in a band of ``width``
-    sub-diagonals and a banded Cholesky costs n width^2 instead of n^3 / 3 (1000 frames of
-    window pairs: width ~100 for n ~8000 parameters). Held in LAPACK's lower band storage,
+    sub-diagonals and a banded Cholesky costs n width^2 instead of n^3 / 3 (the height prior of
+    a 1000-frame route with window pairs: width 1107 for n ~6400 parameters; its tracks span
+    up to 170 frames). Held in LAPACK's lower band storage,
     ``ab[i - j, j] = A[i, j]`` for ``i >= j`` (permuted indices), so no dense n x n array is made.
     """
 
