@@ -182,7 +182,7 @@ class SchurSolver:
         self.diag_slots = (rows[:, :, None] * size + rows[:, None, :]).ravel()
         self.band = None
         if banded_min_size is not None and self.nr >= banded_min_size:
-            self.band = _Band.plan(rows, ga, gb, self.nr)
+            self.band = _Band.plan(self.diag_slots, self.pair_slots, self.nr)
 
     @property
     def banded(self) -> bool:
@@ -309,22 +309,20 @@ class _Band:
     MAX_WIDTH_FRACTION = 0.5
 
     @classmethod
-    def plan(cls, rows: np.ndarray, ga: np.ndarray, gb: np.ndarray, nr: int) -> "_Band | None":
-        """The band of the system whose blocks are the row groups ``rows`` (G, nc) and the
-        pairs of groups ``(ga, gb)``; None when it is wider than ``MAX_WIDTH_FRACTION``."""
+    def plan(cls, group_slots: np.ndarray, pair_slots: np.ndarray, nr: int) -> "_Band | None":
+        """The band of the system whose per-group blocks and pair products land at the flat
+        indices ``group_slots`` and ``pair_slots`` (row * (nr + 1) + column, ``nr``: a fixed
+        parameter) of :class:`SchurSolver`; None when it is wider than ``MAX_WIDTH_FRACTION``."""
         import scipy.sparse as sp
         from scipy.sparse.csgraph import reverse_cuthill_mckee
 
-        nc = rows.shape[1]
-        gr = np.repeat(rows, nc, axis=1).ravel()           # (G * nc * nc,): entry (g, a, c) -> rows[g, a]
-        gc = np.tile(rows, (1, nc)).ravel()                # ... -> rows[g, c]
-        pr = np.repeat(rows[ga], nc, axis=1).ravel()
-        pc = np.tile(rows[gb], (1, nc)).ravel()
+        gr, gc = np.divmod(group_slots, nr + 1)
+        pr, pc = np.divmod(pair_slots, nr + 1)
         g_ok = np.flatnonzero((gr < nr) & (gc < nr))
         p_ok = np.flatnonzero((pr < nr) & (pc < nr))
         r = np.concatenate([gr[g_ok], pr[p_ok], pc[p_ok]])
         c = np.concatenate([gc[g_ok], pc[p_ok], pr[p_ok]])
-        pattern = sp.csr_matrix((np.ones(len(r), np.int8), (r, c)), shape=(nr, nr))
+        pattern = sp.csr_matrix((np.ones(len(r), bool), (r, c)), shape=(nr, nr))
         perm = np.asarray(reverse_cuthill_mckee(pattern, symmetric_mode=True), np.int64)
         inv = np.empty(nr, np.int64)
         inv[perm] = np.arange(nr)
