@@ -15,9 +15,8 @@ import math
 import os
 import re
 import shutil
-import signal
+import secrets
 import struct
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,10 +30,6 @@ class InputError(RuntimeError):
     """Bad or missing input data; the message names the file and the problem."""
 
 
-#: signals held back while a temporary output is created (see :func:`atomic_path`)
-_HELD_SIGNALS = {signal.SIGTERM, signal.SIGINT}
-
-
 @contextlib.contextmanager
 def atomic_path(path: str | Path, is_dir: bool = False) -> Iterator[Path]:
     """Yield a temporary path that replaces ``path`` only if the block succeeds.
@@ -45,22 +40,22 @@ def atomic_path(path: str | Path, is_dir: bool = False) -> Iterator[Path]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(path)
+    # the temporary's name is known before it exists, so an exception at any point after its
+    # creation (SIGTERM's handler runs between any two bytecodes: seen under load right after
+    # mkdir, inside tempfile) finds it to remove; holding the signals back is not enough, as a
+    # process signal can reach one of the stage's other threads
     tmp = None
-    # SIGTERM and SIGINT are held back until the temporary exists and is known here: a signal
-    # between its creation and the cleanup below left it behind (seen under load: the process
-    # stopped right after mkdir, the handler raised inside tempfile)
-    held = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
     try:
-        try:
-            if is_dir:
-                tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
-            else:
-                fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix,
-                                            dir=path.parent)
-                os.close(fd)
-                tmp = Path(name)
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, held)   # a held signal is raised here, in the try
+        while True:
+            tmp = path.parent / f".{path.name}.{secrets.token_hex(8)}.tmp{'' if is_dir else path.suffix}"
+            try:
+                if is_dir:
+                    os.mkdir(tmp, 0o700)
+                else:
+                    os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600))
+                break
+            except FileExistsError:
+                continue
         yield tmp
         if path.is_dir() and not path.is_symlink():
             shutil.rmtree(path)

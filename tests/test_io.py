@@ -130,32 +130,25 @@ def test_debris_of_killed_stages_is_swept_and_nothing_else(tmp_path):
 
 @pytest.mark.parametrize("is_dir", [True, False])
 def test_a_signal_while_the_temporary_is_created_leaves_no_debris(tmp_path, monkeypatch, is_dir):
-    """SIGTERM right after the temporary is made (a stage stopped just after its mkdir, as seen
-    under load) is raised once the temporary is known, so it is removed: no debris."""
+    """SIGTERM's handler raising right after the temporary is made (a stage stopped just after
+    its mkdir, as seen under load) still finds the temporary to remove: no debris."""
     import os
-    import signal
-    import tempfile
 
-    class Stop(Exception):
+    class Stop(BaseException):   # what a signal handler raises (drivesfm.stage.Terminated)
         pass
 
-    def handler(signum, frame):
-        raise Stop()
+    name = "mkdir" if is_dir else "open"
+    real = getattr(os, name)
 
-    name = "mkdtemp" if is_dir else "mkstemp"
-    real = getattr(tempfile, name)
-
-    def make_then_signal(*args, **kwargs):
+    def make_then_stop(*args, **kwargs):
         made = real(*args, **kwargs)
-        os.kill(os.getpid(), signal.SIGTERM)   # its handler runs at once unless the signal is held
-        return made
+        if not is_dir:
+            os.close(made)
+        raise Stop()   # the earliest bytecode after the creation, where a handler can run
 
-    monkeypatch.setattr(tempfile, name, make_then_signal)
-    old = signal.signal(signal.SIGTERM, handler)
-    try:
-        with pytest.raises(Stop):
-            with atomic_path(tmp_path / "out", is_dir=is_dir):
-                pass
-    finally:
-        signal.signal(signal.SIGTERM, old)
+    monkeypatch.setattr(os, name, make_then_stop)
+    with pytest.raises(Stop):
+        with atomic_path(tmp_path / "out", is_dir=is_dir):
+            pass
+    monkeypatch.undo()
     assert list(tmp_path.iterdir()) == []
