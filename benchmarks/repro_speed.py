@@ -13,7 +13,8 @@ For each ``--rev`` (a commit of this repository; several compare code side by si
 ``--rev 0dfec47 HEAD``) the benchmark clones the repository at that commit into a scratch
 folder, links this checkout's ``.venv``, composes ``params.yaml`` with
 ``python -m drivesfm.params`` (the dataset, only ``--variant`` kept in ``variants``, the
-``--set`` overrides) and times ``dvc repro`` as a user runs it: download to report, every
+``--set`` overrides), byte-compiles the code as ``make repro`` does (untimed) and times
+``dvc repro`` as a user runs it: download to report, every
 stage in its own process, DVC's hashing and ``dvc.lock`` writes included. Printed per
 revision: the wall and CPU time of the whole ``dvc repro`` (``os.wait4`` on the DVC
 process: every stage and pool worker it reaped), each stage's wall and CPU time and core
@@ -82,6 +83,10 @@ def repro(workspace: Path, overrides: list[str]) -> dict:
            "GLOG_minloglevel": "2", "DRIVESFM_PROGRESS": "0"}
     subprocess.run([str(venv_bin / "python"), "-m", "drivesfm.params", *overrides], cwd=workspace, env=env,
                    check=True, stdout=subprocess.DEVNULL)
+    # as `make repro` does before its `dvc repro`: where PYTHONDONTWRITEBYTECODE is set (this
+    # machine), every stage process would otherwise compile the package again (0.15-0.2 s each)
+    subprocess.run([str(venv_bin / "python"), "-m", "compileall", "-q", "drivesfm", "stages"], cwd=workspace,
+                   env=env, check=True)
     load = os.getloadavg()[0]
     log = open(workspace / "repro.log", "w")
     started = time.time()
@@ -202,15 +207,15 @@ def main() -> None:
     finally:
         if tmp is not None and not args.keep:
             tmp.cleanup()
-    print("\n| run | wall (s) | wall per frame (s) | ATE (m) | registered | "
-          + " | ".join(f"{m} anchor / run" for m in results["anchors"]) + " |")
+    print("\n| run | wall (s) | wall per frame (s) | ATE (m) | registered |"
+          + "".join(f" {m} anchor / run |" for m in results["anchors"]))
     print("|---|---|---|---|---|" + "---|" * len(results["anchors"]))
     rows = [(f"dvc repro {r['rev']} ({r['commit']})", r["wall_s"], r["metrics"]) for r in results["revisions"]]
     rows += [(f"pycolmap {m}", a["wall_s"], a) for m, a in results["anchors"].items()]
     for label, wall, m in rows:
-        ratios = " | ".join(f"{a['wall_s'] / wall:.2f}" for a in results["anchors"].values())
+        ratios = "".join(f" {a['wall_s'] / wall:.2f} |" for a in results["anchors"].values())
         print(f"| {label} | {wall:.1f} | {wall / m['num_frames']:.3f} | {m['ate_rmse_m']:.4f} | "
-              f"{m['num_registered']}/{m['num_frames']} | {ratios} |")
+              f"{m['num_registered']}/{m['num_frames']} |{ratios}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=1, default=str))
 
